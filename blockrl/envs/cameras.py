@@ -1,0 +1,108 @@
+"""Camera convention shared by every blockrl module.
+
+- ``cam_extrinsics`` is camera-to-world ``[4,4]`` in the **OpenCV** convention: camera x right, y down, z forward
+  (the viewing direction). World frame: z up, metres; the table centre lies on the world x-y origin.
+- ``cam_intrinsics`` is the pinhole ``K = [[f, 0, W/2], [0, f, H/2], [0, 0, 1]]`` in pixels, with
+  ``f = (H/2) / tan(fovy/2)``. Pixel (row i, col j) covers ``u in [j, j+1)``, ``v in [i, i+1)``: its centre is
+  ``(j + 0.5, i + 0.5)``. Images are stored top row first (as dm_control renders them).
+- MuJoCo cameras look down their -z axis with y up (OpenGL); :func:`mujoco_xyaxes` converts.
+- Hemisphere cameras: azimuth 0 looks from +x (the side facing the robot) towards the target, azimuth +90 from +y;
+  elevation is above the table plane.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class CameraPose:
+    """A camera as blockrl stores it: OpenCV camera-to-world pose and vertical field of view (degrees)."""
+
+    name: str
+    extrinsics: np.ndarray  # [4,4] float, OpenCV camera-to-world
+    fovy: float = 45.0
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.extrinsics[:3, 3]
+
+
+def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """OpenCV camera-to-world matrix for a camera at ``eye`` looking at ``target``."""
+    eye = np.asarray(eye, dtype=np.float64)
+    target = np.asarray(target, dtype=np.float64)
+    forward = target - eye
+    norm = np.linalg.norm(forward)
+    if norm < 1e-9:
+        raise ValueError("camera eye and target coincide")
+    z = forward / norm
+    x = np.cross(z, np.asarray(up, dtype=np.float64))
+    if np.linalg.norm(x) < 1e-9:  # looking straight along `up`: pick any perpendicular
+        x = np.cross(z, np.array([1.0, 0.0, 0.0]))
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)  # points down in the image
+    pose = np.eye(4)
+    pose[:3, 0], pose[:3, 1], pose[:3, 2], pose[:3, 3] = x, y, z, eye
+    return pose
+
+
+def spherical_eye(target, azimuth_deg: float, elevation_deg: float, radius: float) -> np.ndarray:
+    az, el = np.deg2rad(azimuth_deg), np.deg2rad(elevation_deg)
+    offset = radius * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    return np.asarray(target, dtype=np.float64) + offset
+
+
+def intrinsics(fovy_deg: float, height: int, width: int) -> np.ndarray:
+    """Pinhole ``K`` for a MuJoCo camera of vertical field of view ``fovy_deg`` rendered at ``height x width``."""
+    f = 0.5 * height / np.tan(np.deg2rad(fovy_deg) / 2.0)
+    return np.array([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]])
+
+
+def mujoco_xyaxes(extrinsics: np.ndarray) -> np.ndarray:
+    """The 6 numbers of an MJCF ``<camera xyaxes=...>`` for an OpenCV camera-to-world pose."""
+    x = extrinsics[:3, 0]
+    y_up = -extrinsics[:3, 1]
+    return np.concatenate([x, y_up])
+
+
+def project(points_world: np.ndarray, extrinsics: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Project ``[P,3]`` world points; returns pixel coordinates ``[P,2]`` as (u, v) and depth ``[P]``."""
+    world_to_cam = np.linalg.inv(extrinsics)
+    pts = np.asarray(points_world, dtype=np.float64)
+    cam = pts @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
+    depth = cam[:, 2]
+    uv = (cam[:, :2] / depth[:, None]) * np.array([K[0, 0], K[1, 1]]) + np.array([K[0, 2], K[1, 2]])
+    return uv, depth
+
+
+@dataclass(frozen=True)
+class HemisphereSampler:
+    """Random cameras on the front hemisphere, looking at ``target`` (azimuth -90..90 degrees by default)."""
+
+    target: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    azimuth: tuple[float, float] = (-90.0, 90.0)
+    elevation: tuple[float, float] = (20.0, 60.0)
+    radius: tuple[float, float] = (0.9, 1.2)
+    fovy: float = 45.0
+
+    def __post_init__(self) -> None:
+        for name in ("azimuth", "elevation", "radius"):
+            lo, hi = getattr(self, name)
+            if lo > hi:
+                raise ValueError(f"HemisphereSampler.{name}: low {lo} > high {hi}")
+        if not -90.0 <= self.azimuth[0] <= self.azimuth[1] <= 90.0:
+            raise ValueError(f"azimuth range {self.azimuth} must lie in [-90, 90] (the front hemisphere)")
+        if not 0.0 < self.elevation[0] <= self.elevation[1] < 90.0:
+            raise ValueError(f"elevation range {self.elevation} must lie in (0, 90) degrees")
+
+    def sample(self, rng: np.random.Generator, n: int, prefix: str = "random") -> list[CameraPose]:
+        poses = []
+        for i in range(n):
+            az = rng.uniform(*self.azimuth)
+            el = rng.uniform(*self.elevation)
+            r = rng.uniform(*self.radius)
+            eye = spherical_eye(self.target, az, el, r)
+            poses.append(CameraPose(f"{prefix}{i}", look_at(eye, self.target), self.fovy))
+        return poses

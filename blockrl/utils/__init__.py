@@ -1,0 +1,1 @@
+"""Shared helpers for entry points: output folders, atomic files, checkpoints, run logging."""
