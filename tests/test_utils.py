@@ -1,0 +1,87 @@
+"""Shared helpers: atomic writes, checkpoints, run logging, slot layout, runtime set-up."""
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from blockrl.encoders.layout import SlotLayout
+from blockrl.utils.io import atomic_write_json, load_checkpoint, prepare_out, save_checkpoint, write_metrics
+from blockrl.utils.logging import RunLogger
+
+
+def test_prepare_out_requires_a_folder(tmp_path):
+    with pytest.raises(ValueError, match="out=DIR"):
+        prepare_out("???")
+    p = prepare_out(tmp_path / "a" / "b")
+    assert p.is_dir()
+
+
+def test_atomic_json_leaves_no_temp_files(tmp_path):
+    atomic_write_json(tmp_path / "x.json", {"a": torch.tensor([1.0, 2.0]), "b": 3})
+    assert json.loads((tmp_path / "x.json").read_text()) == {"a": [1.0, 2.0], "b": 3}
+    assert [p.name for p in tmp_path.iterdir()] == ["x.json"]
+    write_metrics(tmp_path, {"psnr": 20.5})
+    assert json.loads((tmp_path / "metrics.json").read_text())["psnr"] == 20.5
+
+
+def test_failed_write_keeps_previous_file(tmp_path):
+    atomic_write_json(tmp_path / "x.json", {"ok": 1})
+    with pytest.raises(TypeError):
+        atomic_write_json(tmp_path / "x.json", {"bad": object()})
+    assert json.loads((tmp_path / "x.json").read_text()) == {"ok": 1}
+    assert len(list(tmp_path.iterdir())) == 1
+
+
+def test_checkpoint_round_trip_and_errors(tmp_path):
+    state = {"model": {"w": torch.arange(3.0)}, "step": 7, "config": {"a": [1, 2]}}
+    save_checkpoint(tmp_path / "c.pt", state)
+    back = load_checkpoint(tmp_path / "c.pt")
+    assert back["step"] == 7 and torch.equal(back["model"]["w"], torch.arange(3.0))
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        load_checkpoint(tmp_path / "missing.pt")
+    (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="bad.pt"):
+        load_checkpoint(tmp_path / "bad.pt")
+
+
+def test_run_logger_csv_resume_and_new_columns(tmp_path):
+    log = RunLogger(tmp_path, "train", use_wandb=False)
+    log.log({"loss": torch.tensor(1.5)}, step=1)
+    log.log({"loss": 1.0, "psnr": 12.0}, step=2)
+    log.close()
+    log = RunLogger(tmp_path, "train", use_wandb=False, resume=True)
+    log.log({"loss": 0.5}, step=3)
+    rows = list(csv.DictReader(open(tmp_path / "train.csv")))
+    assert [r["step"] for r in rows] == ["1", "2", "3"]
+    assert rows[0]["psnr"] == "" and rows[1]["psnr"] == "12.0" and float(rows[2]["loss"]) == 0.5
+
+
+def test_slot_layout_blocks_and_validation():
+    lay = SlotLayout(num_slots=5, slot_dim=64, background=(0,), agent=(1,), objects=(2, 3, 4), num_blocks=8,
+                     position_blocks=(3,))
+    assert lay.block_dim == 8 and lay.static_blocks == (0, 1, 2, 4, 5, 6, 7)
+    assert SlotLayout.from_dict(json.loads(json.dumps(lay.to_dict()))) == lay
+    assert lay.with_position_blocks([1, 2]).static_blocks == (0, 3, 4, 5, 6, 7)
+    with pytest.raises(ValueError, match="divisible"):
+        SlotLayout(num_slots=3, slot_dim=10, objects=(2,), num_blocks=3)
+    with pytest.raises(ValueError, match="distinct"):
+        SlotLayout(num_slots=3, slot_dim=8, objects=(1, 2))
+    with pytest.raises(ValueError, match="position_blocks"):
+        SlotLayout(num_slots=3, slot_dim=8, objects=(2,), position_blocks=(0,))
+
+
+def test_import_sets_default_gl_and_keeps_user_choice():
+    code = "import os, blockrl, sys; import mujoco; print(os.environ['MUJOCO_GL'], 'triton' in sys.modules or 'torch' in sys.modules)"
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["egl", "True"]
+    env["MUJOCO_GL"] = "osmesa"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    assert out.split()[0] == "osmesa"
+    env["MUJOCO_GL"] = "vulkan-nope"
+    res = subprocess.run([sys.executable, "-c", "import blockrl"], env=env, capture_output=True, text=True)
+    assert res.returncode != 0 and "MUJOCO_GL" in res.stderr
