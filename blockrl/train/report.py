@@ -1,0 +1,130 @@
+"""``blockrl-report``: one markdown report over finished runs.
+
+Reads, for each run folder, ``metrics.json`` (required), the composed Hydra config (``.hydra/config.yaml``,
+optional), any markdown tables the run wrote (``*.md``) and its figures (``*.png``, ``*.gif``, ``*.mp4``), and writes
+``out/report.md`` and ``out/metrics.json`` (every run's metrics keyed by run name). Figures are copied under
+``out/figures/<run>/`` so the report stays valid when the runs move.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import hydra
+from omegaconf import DictConfig, ListConfig, OmegaConf
+
+from blockrl.utils.io import atomic_write_bytes, prepare_out, write_metrics
+
+FIGURE_SUFFIXES = (".png", ".gif", ".mp4")
+_SKIP_DIRS = {".hydra", "wandb", "__pycache__"}
+
+
+def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+    """Nested dict -> {"a.b": scalar}; lists of scalars are shown as they are."""
+    if isinstance(d, dict):
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(_flatten(v, f"{prefix}{k}." if prefix or k else ""))
+        return out
+    return {prefix.rstrip("."): d}
+
+
+def _format(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, list) and len(v) > 8:
+        return f"[{len(v)} values]"
+    return str(v)
+
+
+def _run_files(run: Path, suffixes: tuple[str, ...]) -> list[Path]:
+    found = []
+    for p in sorted(run.rglob("*")):
+        if p.suffix.lower() in suffixes and p.is_file() and not (_SKIP_DIRS & set(p.relative_to(run).parts)):
+            found.append(p)
+    return found
+
+
+def load_run(run: str | Path) -> dict[str, Any]:
+    """A run's metrics, config and files; a folder without metrics.json is an error naming it."""
+    run = Path(run)
+    if not run.is_dir():
+        raise FileNotFoundError(f"run folder {run} does not exist")
+    metrics_path = run / "metrics.json"
+    if not metrics_path.is_file():
+        raise FileNotFoundError(f"run folder {run} has no metrics.json (did the run finish?)")
+    try:
+        metrics = json.loads(metrics_path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{metrics_path} is not valid JSON: {e}") from e
+    cfg_path = run / ".hydra" / "config.yaml"
+    config = OmegaConf.to_container(OmegaConf.load(cfg_path)) if cfg_path.is_file() else None
+    tables = [p for p in _run_files(run, (".md",))]
+    return {"path": run, "metrics": metrics, "config": config, "tables": tables,
+            "figures": _run_files(run, FIGURE_SUFFIXES)}
+
+
+def _unique_names(runs: list[Path]) -> list[str]:
+    names: list[str] = []
+    for r in runs:
+        name, i = r.name or "run", 1
+        while name in names:
+            i += 1
+            name = f"{r.name}-{i}"
+        names.append(name)
+    return names
+
+
+def build_report(runs: list[str | Path], out: str | Path, copy_figures: bool = True) -> dict[str, Any]:
+    out = prepare_out(out)
+    loaded = [load_run(r) for r in runs]
+    names = _unique_names([r["path"] for r in loaded])
+    lines = ["# blockrl report", ""]
+    combined: dict[str, Any] = {}
+    for name, run in zip(names, loaded):
+        combined[name] = run["metrics"]
+        lines += [f"## {name}", "", f"Run folder: `{run['path']}`", ""]
+        cfg = run["config"] or {}
+        picks = {k: cfg.get(k) for k in ("encoder", "policy", "env", "dataset", "scale") if k in cfg}
+        if picks:
+            summary = ", ".join(f"{k}={v.get('name', v.get('_target_', '…')) if isinstance(v, dict) else v}"
+                                for k, v in picks.items())
+            lines += [f"Config: {summary}", ""]
+        flat = _flatten(run["metrics"])
+        if flat:
+            lines += ["| metric | value |", "| --- | --- |"]
+            lines += [f"| {k} | {_format(v)} |" for k, v in flat.items()]
+            lines.append("")
+        for table in run["tables"]:
+            lines += [f"### {table.relative_to(run['path'])}", "", table.read_text().strip(), ""]
+        for fig in run["figures"]:
+            rel = fig.relative_to(run["path"])
+            if copy_figures:
+                dest = out / "figures" / name / rel
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(fig, dest)
+                link = dest.relative_to(out)
+            else:
+                link = fig
+            lines.append(f"![{rel}]({link})" if fig.suffix.lower() != ".mp4" else f"[{rel}]({link})")
+        lines.append("")
+    atomic_write_bytes(out / "report.md", "\n".join(lines).encode())
+    write_metrics(out, combined)
+    return combined
+
+
+@hydra.main(config_path="../conf", config_name="report", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    runs = cfg.runs
+    if isinstance(runs, str):
+        runs = [runs]
+    if not isinstance(runs, (list, ListConfig)) or not runs:
+        raise ValueError(f"runs must be a non-empty list of run folders, got {runs!r}")
+    build_report(list(runs), cfg.out, copy_figures=cfg.copy_figures)
+    print(f"[blockrl-report] wrote {Path(cfg.out) / 'report.md'}")
+
+
+if __name__ == "__main__":
+    main()
