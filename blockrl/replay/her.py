@@ -1,0 +1,226 @@
+"""Hindsight experience replay (``future`` strategy) over latent-only episode storage.
+
+Why not ``torchrl.data.HERReplayBuffer``: in TorchRL 0.14.1 it raises once its storage wraps around, its
+default ``future`` goals come one step early, and it finds episode boundaries from done flags only, so a
+flattened ``[n_envs, T]`` batch of unfinished episodes leaks goals across envs (shared/NOTES.md). This buffer
+is built on a TorchRL ``LazyTensorStorage`` whose items are whole episodes ``[T]``:
+
+- :class:`EpisodeAssembler` cuts collector batches ``[n_envs, steps]`` into episodes per env (using
+  ``("next", "done")``), so an episode never mixes envs, and partial episodes wait for their end.
+- :class:`HERReplayBuffer` stores finished episodes round-robin (the oldest is overwritten), samples transitions
+  uniformly, and relabels a ``her_ratio`` fraction with a goal achieved at a uniformly drawn step ``t' >= t`` of
+  the same episode: the new desired goal is ``("next", "achieved_goal")[t']`` (the positions reached after
+  step ``t'``, so a relabelled transition at ``t' = t`` is a success) and the reward and success are recomputed
+  from the stored ground-truth positions (paper Eq. 11).
+
+Latent goals. The policy reads ``goal_slots``, so relabelling must also change them. ``goal_source="future_slots"``
+(the default, and what ECRL does for image latents) uses the encoding of the achieved state itself,
+``("next", "slots")[t']``: for an image encoder the goal slots of a real goal are the encoding of the goal
+scene's images, and the future state's images are exactly such a scene. ``goal_source="encoder"`` calls
+``goal_fn(sample)`` instead, which must return goal slots computed from ``sample["desired_goal"]`` (what the
+oracle state encoder does: goal slots are a function of positions and factors).
+"""
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import LazyTensorStorage
+
+GOAL_SOURCES = ("future_slots", "encoder")
+
+#: keys kept per step (everything else, images above all, is dropped before storage)
+DEFAULT_KEYS: tuple = (
+    "slots", "goal_slots", "achieved_goal", "desired_goal", "action",
+    ("next", "slots"), ("next", "achieved_goal"), ("next", "reward"), ("next", "is_success"),
+    ("next", "done"), ("next", "terminated"), ("next", "truncated"),
+)
+
+
+def goal_distances(achieved: torch.Tensor, desired: torch.Tensor) -> torch.Tensor:
+    """Per-object xy distance ``[..., K]`` between ``[..., K, 2]`` positions."""
+    return torch.linalg.vector_norm(desired[..., :2] - achieved[..., :2], dim=-1)
+
+
+def goal_reward(achieved: torch.Tensor, desired: torch.Tensor) -> torch.Tensor:
+    """Paper Eq. 11: minus the mean object-to-goal xy distance, shape ``[..., 1]``."""
+    return -goal_distances(achieved, desired).mean(-1, keepdim=True)
+
+
+def goal_success(achieved: torch.Tensor, desired: torch.Tensor, radius: float) -> torch.Tensor:
+    """Every object within ``radius`` of its goal, shape ``[..., 1]`` bool (paper Eq. 12)."""
+    return (goal_distances(achieved, desired) < radius).all(-1, keepdim=True)
+
+
+class EpisodeAssembler:
+    """Cuts ``[n_envs, steps]`` collector batches into finished episodes, one env at a time.
+
+    Unfinished tails are kept per env and continued by the next batch, so episodes that span collector batches
+    stay whole, and nothing from env ``i`` ever lands in an episode of env ``j``.
+    """
+
+    def __init__(self, keys: Sequence = DEFAULT_KEYS) -> None:
+        self.keys = list(keys)
+        self._pending: dict[int, list[TensorDictBase]] = {}
+
+    def reset(self) -> None:
+        self._pending.clear()
+
+    def __call__(self, batch: TensorDictBase) -> list[TensorDictBase]:
+        if batch.ndim == 1:
+            batch = batch.unsqueeze(0)
+        if batch.ndim != 2:
+            raise ValueError(f"expected a [n_envs, steps] or [steps] batch, got batch_size {tuple(batch.batch_size)}")
+        missing = [k for k in self.keys if k not in batch.keys(include_nested=True)]
+        if missing:
+            raise KeyError(f"collector batch lacks {missing} (has {sorted(map(str, batch.keys(True, True)))})")
+        batch = batch.select(*self.keys)
+        done = batch.get(("next", "done")).reshape(batch.shape)
+        episodes = []
+        for env in range(batch.shape[0]):
+            ends = torch.nonzero(done[env]).flatten().tolist()
+            start = 0
+            for end in ends:
+                parts = self._pending.pop(env, []) + [batch[env, start:end + 1]]
+                episodes.append(torch.cat(parts, 0))
+                start = end + 1
+            if start < batch.shape[1]:
+                self._pending.setdefault(env, []).append(batch[env, start:].clone())
+        return episodes
+
+
+class HERReplayBuffer:
+    """Round-robin storage of whole episodes with ``future``-strategy hindsight relabelling.
+
+    Args:
+        capacity: maximum number of stored transitions (``capacity // max_episode_steps`` episodes).
+        max_episode_steps: horizon T; episodes are padded to it.
+        her_ratio: fraction of each sampled batch whose goal is relabelled (paper Table 6: 0.3).
+        success_radius: R of Eq. 12 (metres), for the relabelled ``is_success``.
+        goal_source: ``"future_slots"`` or ``"encoder"`` (then ``goal_fn`` is required), see the module doc.
+        generator: torch generator for sampling (seeded, saved and restored with :meth:`state_dict`).
+    """
+
+    def __init__(self, capacity: int, max_episode_steps: int, her_ratio: float = 0.3, success_radius: float = 0.04,
+                 goal_source: str = "future_slots", goal_fn: Callable[[TensorDictBase], torch.Tensor] | None = None,
+                 keys: Sequence = DEFAULT_KEYS, seed: int = 0, device: str | torch.device = "cpu") -> None:
+        if not 0.0 <= her_ratio <= 1.0:
+            raise ValueError(f"her_ratio must be in [0, 1], got {her_ratio}")
+        if goal_source not in GOAL_SOURCES:
+            raise ValueError(f"goal_source must be one of {GOAL_SOURCES}, got {goal_source!r}")
+        if goal_source == "encoder" and goal_fn is None:
+            raise ValueError("goal_source='encoder' needs goal_fn(sample) -> goal_slots")
+        if max_episode_steps < 1 or capacity < max_episode_steps:
+            raise ValueError(f"capacity ({capacity}) must hold at least one episode of {max_episode_steps} steps")
+        self.T = int(max_episode_steps)
+        self.max_episodes = int(capacity) // self.T
+        self.her_ratio = float(her_ratio)
+        self.success_radius = float(success_radius)
+        self.goal_source = goal_source
+        self.goal_fn = goal_fn
+        self.assembler = EpisodeAssembler(keys)
+        self.storage = LazyTensorStorage(self.max_episodes, device=device)
+        self.lengths = torch.zeros(self.max_episodes, dtype=torch.long)
+        self.cursor = 0
+        self.num_episodes = 0
+        self.generator = torch.Generator().manual_seed(seed)
+
+    # ---------------------------------------------------------------- writing
+    def __len__(self) -> int:
+        """Stored transitions."""
+        return int(self.lengths.sum())
+
+    def extend(self, batch: TensorDictBase) -> int:
+        """Add a collector batch ``[n_envs, steps]``; returns the number of episodes it finished."""
+        episodes = self.assembler(batch)
+        for ep in episodes:
+            self.add_episode(ep)
+        return len(episodes)
+
+    def add_episode(self, episode: TensorDictBase) -> None:
+        n = episode.shape[0]
+        if n > self.T:
+            raise ValueError(f"episode of {n} steps exceeds max_episode_steps={self.T}")
+        if n < self.T:  # pad by repeating the last step; padded steps are never sampled
+            pad = episode[-1:].expand(self.T - n).clone()
+            episode = torch.cat([episode, pad], 0)
+        self.storage.set(self.cursor, episode)  # sequential writes: the storage's length stays right
+        self.lengths[self.cursor] = n
+        self.cursor = (self.cursor + 1) % self.max_episodes
+        self.num_episodes += 1
+
+    # ---------------------------------------------------------------- sampling
+    def sample(self, batch_size: int) -> TensorDictBase:
+        """A batch of transitions ready for ``TD3Loss`` (``next.goal_slots`` equals ``goal_slots``).
+
+        Extra keys: ``episode`` (storage row), ``step`` (t), ``her`` (bool), ``goal_step`` (t' for relabelled
+        rows, t for the others).
+        """
+        if len(self) == 0:
+            raise RuntimeError("the replay buffer holds no finished episode yet")
+        g = self.generator
+        ep = torch.multinomial(self.lengths.float(), batch_size, replacement=True, generator=g)
+        lengths = self.lengths[ep]
+        t = (torch.rand(batch_size, generator=g) * lengths).long().clamp_max(lengths - 1)
+        her = torch.rand(batch_size, generator=g) < self.her_ratio
+        # future strategy: t' uniform in [t, L-1]
+        future = t + (torch.rand(batch_size, generator=g) * (lengths - t)).long().clamp_max(lengths - 1 - t)
+        goal_t = torch.where(her, future, t)
+
+        sample = self.storage[ep, t].clone()
+        if her.any():
+            rows = her.nonzero().squeeze(-1)
+            fut = self.storage[ep[rows], goal_t[rows]]
+            desired = sample.get("desired_goal")
+            desired[rows] = fut.get(("next", "achieved_goal")).to(desired.dtype)
+            sample.set("desired_goal", desired)
+            if self.goal_source == "future_slots":
+                goal_slots = sample.get("goal_slots")
+                goal_slots[rows] = fut.get(("next", "slots")).to(goal_slots.dtype)
+                sample.set("goal_slots", goal_slots)
+            else:
+                sub = sample[rows]
+                new = self.goal_fn(sub)
+                goal_slots = sample.get("goal_slots")
+                goal_slots[rows] = new.to(goal_slots.dtype)
+                sample.set("goal_slots", goal_slots)
+        achieved = sample.get(("next", "achieved_goal"))
+        desired = sample.get("desired_goal")
+        reward = goal_reward(achieved, desired)
+        sample.set(("next", "reward"), reward.to(sample.get(("next", "reward")).dtype).reshape(
+            sample.get(("next", "reward")).shape))
+        succ = sample.get(("next", "is_success"))
+        sample.set(("next", "is_success"), goal_success(achieved, desired, self.success_radius).reshape(succ.shape)
+                   .to(succ.dtype))
+        sample.set(("next", "desired_goal"), desired.clone())
+        sample.set(("next", "goal_slots"), sample.get("goal_slots").clone())
+        sample.set("episode", ep)
+        sample.set("step", t)
+        sample.set("her", her)
+        sample.set("goal_step", goal_t)
+        return sample
+
+    # ---------------------------------------------------------------- checkpoints
+    def state_dict(self) -> dict:
+        """Everything needed to resume exactly: stored episodes, cursor, pending partial episodes, RNG."""
+        n = min(self.num_episodes, self.max_episodes)
+        data = self.storage[:n].to_dict() if n else {}
+        pending = {str(k): torch.cat(v, 0).to_dict() for k, v in self.assembler._pending.items()}
+        return {"data": data, "lengths": self.lengths.clone(), "cursor": self.cursor,
+                "num_episodes": self.num_episodes, "generator": self.generator.get_state(), "pending": pending}
+
+    def load_state_dict(self, state: dict) -> None:
+        n = min(int(state["num_episodes"]), self.max_episodes)
+        if len(state["lengths"]) != self.max_episodes:
+            raise ValueError(f"checkpointed replay holds {len(state['lengths'])} episodes, this buffer "
+                             f"{self.max_episodes}: resume with the same rl.buffer_size and horizon")
+        if n:
+            data = TensorDict.from_dict(state["data"], batch_dims=2)
+            self.storage.set(torch.arange(n), data)
+        self.lengths = state["lengths"].clone()
+        self.cursor = int(state["cursor"])
+        self.num_episodes = int(state["num_episodes"])
+        self.generator.set_state(state["generator"])
+        self.assembler._pending = {int(k): [TensorDict.from_dict(v, batch_dims=1)] for k, v in
+                                   state["pending"].items()}

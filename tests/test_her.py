@@ -1,0 +1,189 @@
+"""HER replay: future goals from the same episode and a later step, recomputed rewards, no cross-env leaks,
+sampling after wrap-around, exact state round trip (the three TorchRL 0.14.1 HERReplayBuffer bugs)."""
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from blockrl.replay.her import EpisodeAssembler, HERReplayBuffer, goal_reward, goal_success
+
+K, N, D = 2, 4, 5
+
+
+class FakeCollector:
+    """Batches ``[n_envs, steps]`` like torchrl's Collector. Env i's episodes last ``T - i % 3`` steps (ended
+    early), so envs run out of phase and episodes span batches. slots[..., 0:3] = (env, episode, t)."""
+
+    def __init__(self, n_envs, T, steps, seed=0):
+        self.n, self.T, self.steps = n_envs, T, steps
+        self.g = torch.Generator().manual_seed(seed)
+        self.t = torch.zeros(n_envs, dtype=torch.long)
+        self.len = torch.tensor([T - i % 3 for i in range(n_envs)])
+        self.ep = torch.zeros(n_envs, dtype=torch.long)
+        self.pos = torch.rand(n_envs, K, 2, generator=self.g)
+        self.goal = torch.rand(n_envs, K, 2, generator=self.g)
+
+    def _slots(self, t):
+        s = torch.zeros(self.n, N, D)
+        s[..., 0] = torch.arange(self.n)[:, None].float()
+        s[..., 1] = self.ep[:, None].float()
+        s[..., 2] = t[:, None].float()
+        return s
+
+    def batch(self):
+        rows = []
+        for _ in range(self.steps):
+            new = self.pos + 0.05 * torch.randn(self.n, K, 2, generator=self.g)
+            done = self.t + 1 >= self.len
+            td = TensorDict({
+                "slots": self._slots(self.t), "goal_slots": torch.full((self.n, N, D), -1.0),
+                "achieved_goal": self.pos.clone(), "desired_goal": self.goal.clone(),
+                "action": torch.rand(self.n, 3, generator=self.g) * 2 - 1,
+                "next": {"slots": self._slots(self.t + 1), "achieved_goal": new.clone(),
+                         "reward": goal_reward(new, self.goal),
+                         "is_success": goal_success(new, self.goal, 0.04),
+                         "done": done[:, None], "terminated": torch.zeros(self.n, 1, dtype=torch.bool),
+                         "truncated": done[:, None]},
+            }, [self.n])
+            rows.append(td)
+            self.pos = new
+            self.t = self.t + 1
+            for i in done.nonzero().flatten().tolist():  # reset env i
+                self.t[i] = 0
+                self.ep[i] += 1
+                self.pos[i] = torch.rand(K, 2, generator=self.g)
+                self.goal[i] = torch.rand(K, 2, generator=self.g)
+        return torch.stack(rows, 1)
+
+
+def _filled(capacity_episodes=50, T=5, n_envs=3, steps=7, batches=8, her_ratio=0.5, seed=0):
+    buf = HERReplayBuffer(capacity_episodes * T, T, her_ratio=her_ratio, success_radius=0.04, seed=seed)
+    col = FakeCollector(n_envs, T, steps, seed=seed)
+    for _ in range(batches):
+        buf.extend(col.batch())
+    return buf, col
+
+
+def test_episodes_never_mix_envs_or_episodes():
+    buf, _ = _filled()
+    n = min(buf.num_episodes, buf.max_episodes)
+    assert n > 0
+    data = buf.storage[torch.arange(n)]
+    for e in range(n):
+        L = int(buf.lengths[e])
+        s = data[e, :L].get("slots")
+        assert (s[..., 0] == s[0, 0, 0]).all(), "an episode mixes envs"
+        assert (s[..., 1] == s[0, 0, 1]).all(), "an episode mixes episodes"
+        assert torch.equal(s[:, 0, 2], torch.arange(L).float()), "steps are not consecutive from 0"
+        assert bool(data[e, L - 1].get(("next", "done")))
+
+
+def test_relabelled_goals_come_from_same_episode_and_a_later_step():
+    buf, _ = _filled(her_ratio=0.5)
+    s = buf.sample(2048)
+    her = s["her"]
+    assert 0.4 < her.float().mean() < 0.6
+    assert (s["goal_step"] >= s["step"]).all()
+    # goal slots of a relabelled row = next.slots at t' of the same (env, episode): traced by slots[..., 0:3]
+    gs, cur = s["goal_slots"][her], s["slots"][her]
+    assert torch.equal(gs[..., 0], cur[..., 0]) and torch.equal(gs[..., 1], cur[..., 1])
+    assert (gs[:, 0, 2] >= cur[:, 0, 2] + 1).all()  # next state of a step t' >= t
+    assert torch.equal(gs[:, 0, 2], s["goal_step"][her].float() + 1)
+    # desired goal = the positions achieved after step t'
+    stored = buf.storage[s["episode"][her], s["goal_step"][her]].get(("next", "achieved_goal"))
+    assert torch.equal(s["desired_goal"][her], stored)
+    # others keep their real goal and goal slots
+    assert (s["goal_slots"][~her] == -1).all()
+    real = buf.storage[s["episode"][~her], s["step"][~her]].get("desired_goal")
+    assert torch.equal(s["desired_goal"][~her], real)
+    assert torch.equal(s["next", "goal_slots"], s["goal_slots"])
+
+
+def test_future_goal_at_same_step_is_a_success_and_rewards_match_recomputed_distances():
+    buf, _ = _filled(her_ratio=1.0)
+    s = buf.sample(4096)
+    ag = s["next", "achieved_goal"].numpy()
+    dg = s["desired_goal"].numpy()
+    ref = -np.linalg.norm(dg - ag, axis=-1).mean(-1, keepdims=True)
+    np.testing.assert_allclose(s["next", "reward"].numpy(), ref, rtol=1e-6, atol=1e-7)
+    ref_success = (np.linalg.norm(dg - ag, axis=-1) < 0.04).all(-1, keepdims=True)
+    np.testing.assert_array_equal(s["next", "is_success"].numpy(), ref_success)
+    same = s["goal_step"] == s["step"]
+    assert same.any()
+    assert (s["next", "reward"][same] == 0).all() and s["next", "is_success"][same].all()
+
+
+def test_no_relabelling_keeps_the_env_reward():
+    buf, _ = _filled(her_ratio=0.0)
+    s = buf.sample(512)
+    assert not s["her"].any()
+    stored = buf.storage[s["episode"], s["step"]].get(("next", "reward"))
+    torch.testing.assert_close(s["next", "reward"], stored)
+
+
+def test_sampling_after_wraparound_keeps_only_recent_episodes():
+    T = 5
+    buf, col = _filled(capacity_episodes=4, T=T, n_envs=3, steps=7, batches=10, her_ratio=0.5)
+    assert buf.num_episodes > 3 * buf.max_episodes
+    assert (buf.lengths > 0).all() and len(buf) == int(buf.lengths.sum()) <= 4 * T
+    for _ in range(5):
+        s = buf.sample(256)
+        assert s.shape == (256,)
+        assert (s["goal_step"] >= s["step"]).all()
+    # stored episodes are the newest of each env
+    data = buf.storage[torch.arange(4)]
+    ids = {(int(data[e, 0]["slots"][0, 0]), int(data[e, 0]["slots"][0, 1])) for e in range(4)}
+    for env, ep in ids:
+        assert ep >= int(col.ep[env]) - 4
+
+
+def test_partial_episodes_wait_for_their_end():
+    asm = EpisodeAssembler()
+    col = FakeCollector(2, T=6, steps=4)
+    first = asm(col.batch())  # env0 and env1 at step 4 of episodes of 6 and 5 steps: both unfinished
+    assert first == []
+    second = asm(col.batch())
+    assert sorted(int(ep["slots"][0, 0, 0]) for ep in second) == [0, 1]
+    for ep in second:
+        assert ep.shape[0] == (6 if ep["slots"][0, 0, 0] == 0 else 5)
+        assert torch.equal(ep["slots"][:, 0, 2], torch.arange(ep.shape[0]).float())
+
+
+def test_state_dict_round_trip_gives_identical_samples():
+    buf, col = _filled(batches=4)
+    state = buf.state_dict()
+    a = buf.sample(64)
+    other = HERReplayBuffer(buf.max_episodes * buf.T, buf.T, her_ratio=buf.her_ratio, seed=123)
+    other.load_state_dict(state)
+    b = other.sample(64)
+    assert (a == b).all()
+    batch = col.batch()  # pending partial episodes continue after a resume
+    assert buf.extend(batch.clone()) == other.extend(batch.clone())
+    assert (buf.sample(32) == other.sample(32)).all()
+
+
+def test_encoder_goal_source_calls_goal_fn():
+    T = 5
+
+    def goal_fn(sub):
+        return sub["desired_goal"].sum(-1, keepdim=True).expand(-1, K, D)[:, :1].expand(-1, N, D) * 0 + 7.0
+
+    buf = HERReplayBuffer(20 * T, T, her_ratio=1.0, goal_source="encoder", goal_fn=goal_fn)
+    buf.extend(FakeCollector(2, T, 10).batch())
+    s = buf.sample(32)
+    assert (s["goal_slots"] == 7.0).all()
+
+
+def test_bad_arguments_raise():
+    with pytest.raises(ValueError, match="her_ratio"):
+        HERReplayBuffer(100, 5, her_ratio=1.5)
+    with pytest.raises(ValueError, match="goal_source"):
+        HERReplayBuffer(100, 5, goal_source="final")
+    with pytest.raises(ValueError, match="goal_fn"):
+        HERReplayBuffer(100, 5, goal_source="encoder")
+    with pytest.raises(ValueError, match="capacity"):
+        HERReplayBuffer(3, 5)
+    with pytest.raises(RuntimeError, match="no finished episode"):
+        HERReplayBuffer(100, 5).sample(4)
+    with pytest.raises(KeyError, match="lacks"):
+        HERReplayBuffer(100, 5).extend(TensorDict({"slots": torch.zeros(2, 3, N, D)}, [2, 3]))
