@@ -1,0 +1,11 @@
+# policy=bt: Block Transformer (paper Sec. 2.2, App. A.1). Needs a block layout with position blocks known.
+# matcher: auto (vectorised brute force for K <= 6 objects, scipy Hungarian above) | bruteforce | scipy
+_target_: blockrl.policies.BTPolicy
+action_dim: 3
+embed_dim: ${scale.policy.embed_dim}
+num_heads: ${scale.policy.num_heads}
+mlp_hidden: ${scale.policy.mlp_hidden}
+head_layers: ${scale.policy.head_layers}
+self_layers: 1
+matcher: auto
+deactivate_vmap: true

@@ -1,0 +1,9 @@
+# policy=eit: ECRL's Entity Interaction Transformer (baseline). Sizes per scale (paper: embed 64, 8 heads, MLP 256).
+# Instantiates blockrl.policies.EITPolicy; build nets with factory.make_actor(layout) / make_critic(layout).
+_target_: blockrl.policies.EITPolicy
+action_dim: 3
+embed_dim: ${scale.policy.embed_dim}
+num_heads: ${scale.policy.num_heads}
+mlp_hidden: ${scale.policy.mlp_hidden}
+head_layers: ${scale.policy.head_layers}
+deactivate_vmap: true  # recommended TD3Loss(deactivate_vmap=...) for this policy

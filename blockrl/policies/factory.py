@@ -1,0 +1,130 @@
+"""Policy factories: the Hydra-targetable registry of ``policy=eit|bt|mlp``.
+
+A factory holds the hyperparameters (from ``conf/policy/*.yaml``); the ``SlotLayout`` arrives later, from the
+encoder, so networks are built by ``factory.make_actor(layout)`` / ``factory.make_critic(layout)``. Both return
+``TensorDictModule``s on the DESIGN.md > RL keys: actors ``(slots, goal_slots) -> action`` in [-1, 1], critics
+``(slots, goal_slots, action) -> state_action_value [*, 1]``. One critic is built; ``TD3Loss(num_qvalue_nets=2)``
+makes the twins (independently re-initialised copies) itself.
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+
+from tensordict.nn import TensorDictModule
+from torch import nn
+
+from blockrl.encoders.layout import SlotLayout
+from blockrl.policies.bt import BTNet
+from blockrl.policies.common import ACTION_KEY, GOAL_SLOTS_KEY, SLOTS_KEY, STATE_ACTION_VALUE_KEY
+from blockrl.policies.eit import EITNet
+from blockrl.policies.matching import MATCHERS
+from blockrl.policies.mlp import MLPNet
+
+
+@dataclass
+class PolicyFactory:
+    """Base: builds actor and critic networks for a layout. Subclasses set ``net_cls`` and their sizes."""
+
+    action_dim: int = 3
+    # Recommended for TD3Loss: vmap over SDPA has no batching rule, so a Python loop over the twins is faster.
+    deactivate_vmap: bool = True
+
+    net_cls = None
+    name = "base"
+
+    def net_kwargs(self) -> dict:
+        return {k: v for k, v in asdict(self).items() if k not in ("action_dim", "deactivate_vmap")}
+
+    def build_net(self, layout: SlotLayout, critic: bool) -> nn.Module:
+        return self.net_cls(layout, action_dim=self.action_dim, critic=critic, **self.net_kwargs())
+
+    def make_actor(self, layout: SlotLayout) -> TensorDictModule:
+        return TensorDictModule(self.build_net(layout, critic=False), in_keys=[SLOTS_KEY, GOAL_SLOTS_KEY], out_keys=[ACTION_KEY])
+
+    def make_critic(self, layout: SlotLayout) -> TensorDictModule:
+        return TensorDictModule(
+            self.build_net(layout, critic=True),
+            in_keys=[SLOTS_KEY, GOAL_SLOTS_KEY, ACTION_KEY],
+            out_keys=[STATE_ACTION_VALUE_KEY],
+        )
+
+
+@dataclass
+class EITPolicy(PolicyFactory):
+    """ECRL's Entity Interaction Transformer (paper Table 6 / ECRL sizes: embed 64, 8 heads, MLP 256)."""
+
+    embed_dim: int = 64
+    num_heads: int = 8
+    mlp_hidden: int = 256
+    head_layers: int = 3
+
+    net_cls = EITNet
+    name = "eit"
+
+
+@dataclass
+class BTPolicy(PolicyFactory):
+    """Block Transformer (paper Sec. 2.2); needs a block layout with position blocks known."""
+
+    embed_dim: int = 64
+    num_heads: int = 8
+    mlp_hidden: int = 256
+    head_layers: int = 3
+    self_layers: int = 1
+    matcher: str = "auto"
+
+    net_cls = BTNet
+    name = "bt"
+
+    def __post_init__(self) -> None:
+        if self.matcher not in MATCHERS:
+            raise ValueError(f"policy.matcher={self.matcher!r} is not allowed; use one of {list(MATCHERS)}")
+
+
+@dataclass
+class MLPPolicy(PolicyFactory):
+    """Flattened slots -> MLP baseline."""
+
+    mlp_hidden: int = 256
+    num_layers: int = 3
+    deactivate_vmap: bool = False  # plain MLPs vmap well
+
+    net_cls = MLPNet
+    name = "mlp"
+
+
+POLICIES: dict[str, type[PolicyFactory]] = {"eit": EITPolicy, "bt": BTPolicy, "mlp": MLPPolicy}
+
+
+def get_policy(spec="eit", **overrides) -> PolicyFactory:
+    """A factory from a name (``eit|bt|mlp``), a ``PolicyFactory``, or a Hydra config mapping with ``_target_``."""
+    if isinstance(spec, PolicyFactory):
+        return type(spec)(**{**asdict(spec), **overrides}) if overrides else spec
+    if isinstance(spec, str):
+        if spec not in POLICIES:
+            raise ValueError(f"unknown policy {spec!r}; allowed values are {sorted(POLICIES)}")
+        cls = POLICIES[spec]
+        allowed = {f.name for f in fields(cls)}
+        bad = sorted(set(overrides) - allowed)
+        if bad:
+            raise ValueError(f"unknown option(s) {bad} for policy {spec!r}; allowed: {sorted(allowed)}")
+        return cls(**overrides)
+    if isinstance(spec, Mapping) or hasattr(spec, "_target_"):
+        from hydra.utils import instantiate
+
+        factory = instantiate(spec, **overrides)
+        if not isinstance(factory, PolicyFactory):
+            raise TypeError(f"policy config instantiated a {type(factory).__name__}, not a PolicyFactory")
+        return factory
+    raise TypeError(f"policy spec must be a name {sorted(POLICIES)}, a PolicyFactory or a config; got {type(spec).__name__}")
+
+
+def make_actor(layout: SlotLayout, cfg="eit", **overrides) -> TensorDictModule:
+    """``TensorDictModule (slots, goal_slots) -> action``; ``cfg`` as in :func:`get_policy`."""
+    return get_policy(cfg, **overrides).make_actor(layout)
+
+
+def make_critic(layout: SlotLayout, cfg="eit", **overrides) -> TensorDictModule:
+    """``TensorDictModule (slots, goal_slots, action) -> state_action_value``; ``cfg`` as in :func:`get_policy`."""
+    return get_policy(cfg, **overrides).make_critic(layout)
