@@ -106,3 +106,27 @@ class HemisphereSampler:
             eye = spherical_eye(self.target, az, el, r)
             poses.append(CameraPose(f"{prefix}{i}", look_at(eye, self.target), self.fovy))
         return poses
+
+
+# The fixed RL cameras (front, left, right of the robot, all looking at the table). "left" is on the robot's
+# left (+y), "right" on its right (-y); azimuth/elevation as in HemisphereSampler.
+TABLE_TARGET = (0.0, 0.0, 0.0)
+FIXED_CAMERA_SPECS: dict[str, tuple[float, float, float]] = {  # name -> (azimuth, elevation, radius)
+    "front": (0.0, 45.0, 0.95),
+    "left": (60.0, 35.0, 0.95),
+    "right": (-60.0, 35.0, 0.95),
+}
+FIXED_CAMERA_TARGETS: dict[str, tuple[float, float, float]] = {
+    "front": (-0.1, 0.0, 0.05),
+    "left": (-0.1, 0.0, 0.05),
+    "right": (-0.1, 0.0, 0.05),
+}
+
+
+def fixed_camera(name: str, fovy: float = 45.0) -> CameraPose:
+    """One of the named fixed cameras (``FIXED_CAMERA_SPECS``)."""
+    if name not in FIXED_CAMERA_SPECS:
+        raise ValueError(f"unknown camera {name!r}; allowed values are {list(FIXED_CAMERA_SPECS)} or 'random:N'")
+    az, el, r = FIXED_CAMERA_SPECS[name]
+    target = FIXED_CAMERA_TARGETS[name]
+    return CameraPose(name, look_at(spherical_eye(target, az, el, r), target), fovy)
