@@ -1,0 +1,126 @@
+"""Micro-benchmark: TD3 gradient updates per second for a policy's actor + twin critic (not a test).
+
+One *update* = a critic step (TD3Loss.value_loss on both twins, backward, Adam step, soft target update) plus an
+actor step (actor_loss, backward, Adam) every ``policy_delay`` updates, on a random batch of latents, i.e. what
+``blockrl-train`` does per gradient step. Called by ``benchmarks/rl_throughput.py``.
+"""
+from __future__ import annotations
+
+import time
+
+import torch
+from tensordict import TensorDict
+
+from blockrl.encoders.layout import SlotLayout
+from blockrl.policies.common import ACTION_KEY, GOAL_SLOTS_KEY, SLOTS_KEY
+from blockrl.policies.factory import get_policy
+
+
+def random_batch(layout: SlotLayout, batch_size: int, action_dim: int = 3, device="cpu") -> TensorDict:
+    """A TD3 training batch of random latents with the DESIGN.md > RL keys (and ``next`` entries)."""
+    n, d = layout.num_slots, layout.slot_dim
+    g = torch.randn(batch_size, n, d, device=device)
+
+    def obs():
+        return {SLOTS_KEY: torch.randn(batch_size, n, d, device=device), GOAL_SLOTS_KEY: g}
+
+    zeros = torch.zeros(batch_size, 1, dtype=torch.bool, device=device)
+    return TensorDict(
+        {
+            **obs(),
+            ACTION_KEY: torch.rand(batch_size, action_dim, device=device) * 2 - 1,
+            "next": {**obs(), "reward": -torch.rand(batch_size, 1, device=device), "done": zeros, "terminated": zeros},
+        },
+        batch_size=[batch_size],
+        device=device,
+    )
+
+
+def make_td3_loss(factory, layout: SlotLayout, deactivate_vmap: bool | None = None, gamma: float = 0.98):
+    """``TD3Loss`` with this factory's actor and one critic (twinned by ``num_qvalue_nets=2``)."""
+    from torchrl.objectives import TD3Loss
+    from torchrl.objectives.utils import ValueEstimators
+
+    dv = factory.deactivate_vmap if deactivate_vmap is None else deactivate_vmap
+    loss = TD3Loss(
+        factory.make_actor(layout),
+        factory.make_critic(layout),
+        bounds=(-1.0, 1.0),
+        num_qvalue_nets=2,
+        policy_noise=0.2,
+        noise_clip=0.5,
+        deactivate_vmap=dv,
+    )
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
+    return loss
+
+
+def update_throughput(
+    policy="bt",
+    layout: SlotLayout | None = None,
+    batch_size: int = 512,
+    num_updates: int = 20,
+    warmup: int = 3,
+    policy_delay: int = 2,
+    deactivate_vmap: bool | None = None,
+    device: str = "cpu",
+    lr: float = 5e-4,
+    tau: float = 0.05,
+    **policy_overrides,
+) -> dict:
+    """Gradient updates/s of TD3 on ``policy`` (name, factory or config) at ``batch_size``; returns a JSON-able dict.
+
+    ``layout`` defaults to the state encoder's layout for 3 objects.
+    """
+    from torchrl.objectives import SoftUpdate
+
+    if layout is None:
+        from blockrl.encoders.state import StateEncoder
+
+        layout = StateEncoder(3).layout
+    factory = get_policy(policy, **policy_overrides)
+    loss = make_td3_loss(factory, layout, deactivate_vmap).to(device)
+    updater = SoftUpdate(loss, tau=tau)
+    opt_q = torch.optim.Adam(loss.qvalue_network_params.values(True, True), lr=lr)
+    opt_a = torch.optim.Adam(loss.actor_network_params.values(True, True), lr=lr)
+    batch = random_batch(layout, batch_size, factory.action_dim, device)
+
+    def step(i: int) -> None:
+        q_loss, _ = loss.value_loss(batch)
+        opt_q.zero_grad(set_to_none=True)
+        q_loss.backward()
+        opt_q.step()
+        if i % policy_delay == 0:
+            a_loss, _ = loss.actor_loss(batch)
+            opt_a.zero_grad(set_to_none=True)
+            a_loss.backward()
+            opt_a.step()
+        updater.step()
+
+    for i in range(warmup):
+        step(i)
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+    t0 = time.perf_counter()
+    for i in range(num_updates):
+        step(i)
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+    dt = time.perf_counter() - t0
+    n_actor = sum(p.numel() for p in factory.make_actor(layout).parameters())
+    n_critic = sum(p.numel() for p in factory.make_critic(layout).parameters())
+    return {
+        "policy": factory.name,
+        "config": {k: v for k, v in vars(factory).items()},
+        "batch_size": batch_size,
+        "num_objects": len(layout.objects),
+        "slot_dim": layout.slot_dim,
+        "deactivate_vmap": loss.deactivate_vmap,
+        "policy_delay": policy_delay,
+        "device": device,
+        "torch_threads": torch.get_num_threads(),
+        "actor_params": n_actor,
+        "critic_params": n_critic,
+        "updates_per_s": num_updates / dt,
+        "ms_per_update": 1000 * dt / num_updates,
+    }

@@ -1,0 +1,286 @@
+"""Policies: shapes, ranges, layout use, permutation invariance, matching, TD3Loss twin compatibility, errors."""
+import itertools
+import os
+import warnings
+
+import numpy as np
+import pytest
+import torch
+from scipy.optimize import linear_sum_assignment
+from tensordict import TensorDict
+
+from blockrl.encoders.layout import SlotLayout
+from blockrl.policies import (
+    BTPolicy,
+    EITPolicy,
+    MLPPolicy,
+    PolicyFactory,
+    get_policy,
+    hungarian_match,
+    make_actor,
+    make_critic,
+    match_goal_objects,
+    matching_cost,
+)
+from blockrl.policies.bench import make_td3_loss, random_batch
+from blockrl.policies.matching import assign_bruteforce, assign_scipy
+
+torch.set_num_threads(1)
+os.environ.setdefault("RL_WARNINGS", "False")
+
+SMALL = dict(embed_dim=16, num_heads=2, mlp_hidden=32, head_layers=2)
+# background and agent deliberately not at 0/1: policies must read the layout, not assume indices
+LAYOUT = SlotLayout(
+    num_slots=5, slot_dim=24, background=(3,), agent=(0,), objects=(4, 1, 2), num_blocks=4, position_blocks=(1,)
+)
+K = len(LAYOUT.objects)
+
+
+def factory(name: str) -> PolicyFactory:
+    return get_policy(name, **({"mlp_hidden": 32, "num_layers": 2} if name == "mlp" else SMALL))
+
+
+def slots(*lead, layout=LAYOUT, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.randn(*lead, layout.num_slots, layout.slot_dim, generator=g)
+
+
+def permute_objects(x, perm, layout=LAYOUT):
+    """Permute the object slots of ``x`` among the layout's object indices."""
+    idx = torch.tensor(layout.objects)
+    out = x.clone()
+    out[..., idx, :] = x[..., idx[torch.as_tensor(perm)], :]
+    return out
+
+
+@pytest.mark.parametrize("name", ["eit", "bt", "mlp"])
+def test_shapes_and_ranges(name):
+    torch.manual_seed(0)
+    f = factory(name)
+    actor, critic = f.make_actor(LAYOUT), f.make_critic(LAYOUT)
+    assert actor.in_keys == ["slots", "goal_slots"] and actor.out_keys == ["action"]
+    assert critic.in_keys == ["slots", "goal_slots", "action"] and critic.out_keys == ["state_action_value"]
+    td = TensorDict(slots=10 * slots(2, 5), goal_slots=10 * slots(2, 5, seed=1), batch_size=[2, 5])
+    actor(td)
+    assert td["action"].shape == (2, 5, 3)
+    assert td["action"].abs().max() <= 1 and td["action"].std() > 0
+    critic(td)
+    assert td["state_action_value"].shape == (2, 5, 1) and torch.isfinite(td["state_action_value"]).all()
+    # unbatched input
+    a = actor.module(slots(), slots(seed=1))
+    assert a.shape == (3,)
+
+
+@pytest.mark.parametrize("name", ["eit", "bt", "mlp"])
+def test_batch_elements_independent(name):
+    """Per-sample outputs equal batched outputs (no leakage through matching or reshapes)."""
+    torch.manual_seed(0)
+    net = factory(name).build_net(LAYOUT, critic=True)
+    s, g, a = slots(6), slots(6, seed=1), torch.rand(6, 3) * 2 - 1
+    full = net(s, g, a)
+    single = torch.stack([net(s[i], g[i], a[i]) for i in range(6)])
+    torch.testing.assert_close(full, single, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["eit", "bt", "mlp"])
+def test_background_is_ignored(name):
+    torch.manual_seed(0)
+    net = factory(name).build_net(LAYOUT, critic=False)
+    s, g = slots(4), slots(4, seed=1)
+    out = net(s, g)
+    s2, g2 = s.clone(), g.clone()
+    s2[..., LAYOUT.background, :] = 100.0
+    g2[..., LAYOUT.background, :] = -7.0
+    torch.testing.assert_close(net(s2, g2), out)
+    s3 = s.clone()
+    s3[..., LAYOUT.agent, :] += 1.0  # but the agent slot is used
+    assert not torch.allclose(net(s3, g), out)
+
+
+@pytest.mark.parametrize("name", ["eit", "bt"])
+@pytest.mark.parametrize("critic", [False, True])
+def test_permutation_invariance_joint(name, critic):
+    torch.manual_seed(0)
+    net = factory(name).build_net(LAYOUT, critic=critic)
+    s, g = slots(5), slots(5, seed=1)
+    args = (torch.rand(5, 3) * 2 - 1,) if critic else ()
+    out = net(s, g, *args)
+    for perm in itertools.permutations(range(K)):
+        out_p = net(permute_objects(s, perm), permute_objects(g, perm), *args)
+        torch.testing.assert_close(out_p, out, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["eit", "bt"])
+def test_permutation_invariance_goal_independent(name):
+    """EIT by set attention, BT by Hungarian matching: permuting goal objects alone changes nothing."""
+    torch.manual_seed(0)
+    net = factory(name).build_net(LAYOUT, critic=False)
+    s, g = slots(5), slots(5, seed=1)
+    out = net(s, g)
+    for perm in [(1, 0, 2), (2, 0, 1), (0, 2, 1)]:
+        torch.testing.assert_close(net(s, permute_objects(g, perm)), out, rtol=1e-4, atol=1e-5)
+
+
+def test_mlp_is_order_sensitive():
+    """The unstructured baseline does see slot order (sanity check that the invariance tests can fail)."""
+    torch.manual_seed(0)
+    net = factory("mlp").build_net(LAYOUT, critic=False)
+    s, g = slots(5), slots(5, seed=1)
+    assert not torch.allclose(net(permute_objects(s, (1, 0, 2)), g), net(s, g), atol=1e-5)
+
+
+def test_bt_matches_on_static_blocks_not_positions():
+    """Goal = permuted current objects with new positions: BT's matching recovers the permutation."""
+    torch.manual_seed(0)
+    cur = torch.randn(8, K, LAYOUT.slot_dim)
+    perm = torch.stack([torch.randperm(K) for _ in range(8)])  # goal object j = current object perm[j]
+    goal = torch.gather(cur, 1, perm.unsqueeze(-1).expand_as(cur)).clone()
+    blocks = goal.view(8, K, LAYOUT.num_blocks, -1)
+    blocks[:, :, list(LAYOUT.position_blocks)] = 50 * torch.randn(8, K, len(LAYOUT.position_blocks), LAYOUT.block_dim)
+    blocks[:, :, list(LAYOUT.static_blocks)] += 0.01 * torch.randn(8, K, len(LAYOUT.static_blocks), LAYOUT.block_dim)
+    matched, p = match_goal_objects(cur, goal, LAYOUT.static_blocks, LAYOUT.num_blocks)
+    # current object i is matched to the goal object that came from it
+    inverse = torch.argsort(perm, dim=1)
+    assert torch.equal(p, inverse)
+    torch.testing.assert_close(matched, torch.gather(goal, 1, inverse.unsqueeze(-1).expand_as(goal)))
+
+
+def test_bt_reads_goal_positions():
+    torch.manual_seed(0)
+    net = factory("bt").build_net(LAYOUT, critic=False)
+    s, g = slots(4), slots(4, seed=1)
+    g2 = g.clone().view(4, LAYOUT.num_slots, LAYOUT.num_blocks, -1)
+    g2[:, list(LAYOUT.objects), LAYOUT.position_blocks[0]] += 1.0
+    assert not torch.allclose(net(s, g2.view_as(g)), net(s, g), atol=1e-5)
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 4, 5])
+def test_bruteforce_matches_scipy(k):
+    rng = np.random.default_rng(k)
+    cost = torch.from_numpy(rng.random((64, k, k))).float()
+    bf, sp = assign_bruteforce(cost), assign_scipy(cost)
+    for b in range(64):
+        r, c = linear_sum_assignment(cost[b].numpy())
+        assert torch.equal(sp[b], torch.from_numpy(c))
+    # unique optimum for continuous random costs: identical assignments, and each is a permutation
+    assert torch.equal(bf, sp)
+    assert torch.equal(bf.sort(-1).values, torch.arange(k).expand(64, k))
+
+
+def test_hungarian_match_dispatch_and_shapes():
+    rng = np.random.default_rng(0)
+    cost = torch.from_numpy(rng.random((2, 3, 7, 7))).float()  # K=7 > brute-force limit: auto uses scipy
+    auto = hungarian_match(cost)
+    assert auto.shape == (2, 3, 7)
+    totals = lambda p: torch.gather(cost, -1, p.unsqueeze(-1)).sum((-1, -2))  # noqa: E731
+    torch.testing.assert_close(totals(auto), totals(hungarian_match(cost, "bruteforce")))
+    with pytest.raises(ValueError, match="allowed values"):
+        hungarian_match(cost, "greedy")
+    with pytest.raises(ValueError, match=r"\[\*, K, K\]"):
+        hungarian_match(torch.rand(3, 4, 5))
+
+
+def test_matching_cost_is_euclidean_and_detached():
+    a = torch.randn(4, 3, 6, requires_grad=True)
+    b = torch.randn(4, 3, 6)
+    c = matching_cost(a, b)
+    torch.testing.assert_close(c, torch.cdist(a.detach(), b))
+    assert not c.requires_grad
+
+
+def test_bt_gradient_flows_to_goal_slots():
+    torch.manual_seed(0)
+    net = factory("bt").build_net(LAYOUT, critic=False)
+    s, g = slots(3).requires_grad_(), slots(3, seed=1).requires_grad_()
+    net(s, g).sum().backward()
+    obj = list(LAYOUT.objects)
+    assert g.grad[:, obj].abs().sum() > 0 and s.grad[:, obj].abs().sum() > 0
+    assert g.grad[:, list(LAYOUT.background)].abs().sum() == 0
+
+
+@pytest.mark.parametrize("name", ["eit", "bt", "mlp"])
+@pytest.mark.parametrize("deactivate_vmap", [True, False])
+def test_td3_loss_twin_critics(name, deactivate_vmap):
+    torch.manual_seed(0)
+    f = factory(name)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        loss = make_td3_loss(f, LAYOUT, deactivate_vmap=deactivate_vmap)
+        params = loss.qvalue_network_params.flatten_keys()
+        weights = [k for k in params.keys() if k.endswith("weight")]
+        assert all(params[k].shape[0] == 2 for k in weights)
+        assert any(not torch.allclose(params[k][0], params[k][1]) for k in weights)  # twins are distinct nets
+        out = loss(random_batch(LAYOUT, 16))
+    (out["loss_actor"] + out["loss_qvalue"]).backward()
+    assert torch.isfinite(out["loss_actor"]) and torch.isfinite(out["loss_qvalue"])
+    q_grads = [p.grad for p in loss.qvalue_network_params.values(True, True) if p.grad is not None]
+    a_grads = [p.grad for p in loss.actor_network_params.values(True, True) if p.grad is not None]
+    assert q_grads and a_grads
+    assert all(torch.isfinite(g).all() for g in q_grads + a_grads)
+    assert sum(g.abs().sum() for g in a_grads) > 0
+    assert out["pred_value"].shape == (2, 16)
+
+
+def test_layout_errors():
+    unstructured = SlotLayout(num_slots=4, slot_dim=8, background=(0,), agent=(1,), objects=(2, 3))
+    with pytest.raises(ValueError, match="block-structured"):
+        BTPolicy(**SMALL).make_actor(unstructured)
+    all_pos = SlotLayout(num_slots=4, slot_dim=8, objects=(2, 3), num_blocks=2, position_blocks=(0, 1))
+    with pytest.raises(ValueError, match="static blocks"):
+        BTPolicy(**SMALL).make_critic(all_pos)
+    no_obj = SlotLayout(num_slots=2, slot_dim=8, objects=())
+    for cls in (EITPolicy, MLPPolicy):
+        with pytest.raises(ValueError, match="object slot"):
+            cls().make_actor(no_obj)
+    # EIT and MLP run on unstructured layouts
+    assert EITPolicy(**SMALL).make_actor(unstructured).module(torch.randn(2, 4, 8), torch.randn(2, 4, 8)).shape == (2, 3)
+
+
+@pytest.mark.parametrize("name", ["eit", "bt", "mlp"])
+def test_input_errors(name):
+    f = factory(name)
+    actor, critic = f.make_actor(LAYOUT), f.make_critic(LAYOUT)
+    n, d = LAYOUT.num_slots, LAYOUT.slot_dim
+    with pytest.raises(ValueError, match=f"expects \\[\\*, {n}, {d}\\]"):
+        actor.module(torch.randn(2, n + 1, d), torch.randn(2, n, d))
+    with pytest.raises(ValueError, match="goal_slots"):
+        actor.module(torch.randn(2, n, d), torch.randn(2, n, d + 1))
+    with pytest.raises(ValueError, match="action"):
+        critic.module(torch.randn(2, n, d), torch.randn(2, n, d), torch.randn(2, 4))
+    with pytest.raises(ValueError, match="needs an action"):
+        critic.module(torch.randn(2, n, d), torch.randn(2, n, d))
+
+
+def test_factory_errors_and_specs():
+    with pytest.raises(ValueError, match=r"allowed values are \['bt', 'eit', 'mlp'\]"):
+        get_policy("transformer")
+    with pytest.raises(ValueError, match="unknown option"):
+        get_policy("eit", hidden=3)
+    with pytest.raises(ValueError, match="matcher"):
+        BTPolicy(matcher="greedy")
+    with pytest.raises(ValueError, match="divisible"):
+        EITPolicy(embed_dim=10, num_heads=4).make_actor(LAYOUT)
+    with pytest.raises(TypeError, match="SlotLayout"):
+        EITPolicy().make_actor({"num_slots": 3})
+    f = get_policy("bt", embed_dim=8, num_heads=2)
+    assert isinstance(f, BTPolicy) and f.embed_dim == 8
+    assert get_policy(f, mlp_hidden=16).mlp_hidden == 16
+    assert make_actor(LAYOUT, "mlp", mlp_hidden=8).module.critic is False
+    assert make_critic(LAYOUT, "mlp", mlp_hidden=8).module.critic is True
+
+
+@pytest.mark.parametrize("name", ["eit", "bt", "mlp"])
+@pytest.mark.parametrize("scale", ["tiny", "paper"])
+def test_hydra_configs(name, scale):
+    from hydra import compose, initialize_config_dir
+    from hydra.utils import instantiate
+
+    conf = os.path.join(os.path.dirname(__file__), "..", "blockrl", "conf")
+    with initialize_config_dir(config_dir=os.path.abspath(conf), version_base="1.3"):
+        cfg = compose(overrides=[f"+scale={scale}", f"+policy={name}"])
+    f = instantiate(cfg.policy)
+    assert isinstance(f, PolicyFactory) and f.name == name
+    if scale == "paper" and name != "mlp":
+        assert (f.embed_dim, f.num_heads, f.mlp_hidden) == (64, 8, 256)
+    actor = get_policy(cfg.policy).make_actor(LAYOUT)
+    assert actor.module(slots(2), slots(2, seed=1)).shape == (2, 3)
