@@ -1,0 +1,23 @@
+# franka3d (the paper's IsaacGym3D in MuJoCo): table + Panda + 3 objects, random hemisphere cameras.
+# Every key is an argument of blockrl.data.franka3d.Franka3DGenerator (see its docstring).
+_target_: blockrl.data.franka3d.Franka3DGenerator
+name: franka3d
+num_train: ${scale.dataset.franka3d.num_train}
+num_test: ${scale.dataset.franka3d.num_test}
+height: ${scale.dataset.image_size}
+width: ${scale.dataset.image_size}
+num_views: ${scale.dataset.franka3d.num_views}
+num_objects: 3
+split: train            # AttributeSampler split: train keeps the CG (shape, color) pairs out of the data
+shapes: [cube, cylinder, cone]
+area: [0.2, 0.25]       # object xy within +-area (metres) of the table centre
+robot_pose: ik          # ik (tip to random workspace points) | joints (home + uniform joint noise)
+workspace_low: [-0.25, -0.3, 0.02]
+workspace_high: [0.25, 0.3, 0.35]
+joint_noise: 0.6
+camera_target: [-0.1, 0.0, 0.1]
+azimuth: [-90.0, 90.0]  # front hemisphere
+elevation: [20.0, 60.0]
+radius: [0.85, 1.15]
+fovy: 45.0
+fixed_views: [front, left, right]  # also store the RL cameras (2D baselines); [] to skip

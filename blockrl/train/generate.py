@@ -1,0 +1,45 @@
+"""``blockrl-generate``: render a multi-view dataset (franka3d or clevr3d) into ``out=DIR``.
+
+    blockrl-generate dataset=franka3d scale=tiny out=data/franka3d-tiny
+    blockrl-generate dataset=clevr3d scale=small workers=2 out=data/clevr3d-small
+
+Deterministic for a seed, resumable (rerun the same command), refuses a directory holding another config
+unless ``overwrite=true``. Writes ``out/metrics.json`` (counts, timing, bytes per scene) and ``out/preview.png``.
+"""
+from __future__ import annotations
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from blockrl.data.generate import generate_dataset
+from blockrl.data.preview import save_preview
+from blockrl.data.storage import load_dataset
+from blockrl.utils.io import prepare_out, write_metrics
+
+
+def run(cfg: DictConfig) -> dict:
+    out = prepare_out(cfg.out)
+    metrics = generate_dataset(
+        cfg.dataset, out, seed=int(cfg.seed), workers=int(cfg.workers), chunk_size=int(cfg.chunk_size),
+        overwrite=bool(cfg.overwrite), max_scenes=cfg.max_scenes, progress=bool(cfg.progress),
+    )
+    metrics["scale"] = OmegaConf.select(cfg, "scale.name")
+    if metrics["complete"] and cfg.preview:
+        td = load_dataset(out, "train")
+        path = save_preview(td, out / "preview.png", num_scenes=int(cfg.preview_scenes),
+                            title=f"{metrics['dataset']} ({metrics['scale']}), train scenes 0..")
+        metrics["preview"] = str(path)
+    write_metrics(out, metrics)
+    return metrics
+
+
+@hydra.main(config_path="../conf", config_name="generate", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    metrics = run(cfg)
+    done = "complete" if metrics["complete"] else f"partial {metrics['committed']} (rerun to resume)"
+    print(f"[blockrl-generate] {metrics['dataset']} -> {metrics['out']}: {done}, "
+          f"{metrics['generated_this_run']} scenes in {metrics['seconds']:.1f}s")
+
+
+if __name__ == "__main__":
+    main()
