@@ -152,3 +152,20 @@ def test_hydra_config():
         assert isinstance(enc, StateEncoder) and enc.layout.objects == (2, 3)
         cfg = compose(overrides=["+encoder=state"])  # no env group: defaults to 1 object
         assert instantiate(cfg.encoder).num_objects == 1
+
+
+def test_default_goal_agent_is_the_parked_robot():
+    """The goal agent default mirrors the env's goal renders (robot parked); fails if PARK_QPOS changes."""
+    pytest.importorskip("mujoco")
+    from blockrl.encoders.state import PARKED_EE_POS
+    from blockrl.envs.scene import TabletopScene
+
+    scene = TabletopScene(num_objects=1, image_size=16, max_views=1)
+    try:
+        scene.park_robot()
+        torch.testing.assert_close(torch.tensor(scene.ee_pos(), dtype=torch.float32),
+                                   torch.tensor(PARKED_EE_POS), atol=2e-3, rtol=0)
+    finally:
+        close = getattr(scene, "close", None)
+        if close is not None:
+            close()

@@ -12,10 +12,11 @@ it, fast and with env ``render=False``. Slot order: ``[background, agent, object
 
 Goal slots (``encode_goal``): objects at ``desired_goal`` xy with their current height (objects rest on the
 table, so the height at the goal equals the height now; without ``object_pos`` it is ``table_height`` plus the
-size's half extent), the same factors, and the agent at ``goal_ee_pos``. Choice: a *fixed* goal agent position
-(configurable, default the env's home position guess ``(0, 0, 0.1)``) rather than the EE at the goal render,
-because the push goal is defined by the objects alone and the env does not expose the goal scene's EE; pass
-``goal_ee_pos=`` per call when it is known.
+size's half extent), the same factors, and the agent at ``goal_ee_pos``. The goal agent is the end effector *of
+the goal render*: ``FrankaPushEnv`` renders goal images with the robot parked (``TabletopScene.park_robot``), so
+that EE position is the same constant in every episode, about ``(-0.22, 0, 0.48)``, the default here. Image
+encoders see that parked robot in ``goal_pixels``; the state encoder mirrors it. Pass ``goal_ee_pos=`` per
+call (or a ``goal_ee_pos`` env key through ``encode_tensordict``) for an env whose goal scenes place the robot.
 """
 from __future__ import annotations
 
@@ -28,6 +29,8 @@ from blockrl.encoders.layout import SlotLayout
 from blockrl.envs.attributes import COLOR_NAMES, SHAPES, SIZE_HALF_EXTENT, SIZES
 
 DEFAULT_FACTOR_SIZES: tuple[int, ...] = (len(SHAPES), len(SIZES), len(COLOR_NAMES))
+# EE of the parked robot (PARK_QPOS) in FrankaPushEnv's goal renders, measured with TabletopScene.ee_pos().
+PARKED_EE_POS: tuple[float, float, float] = (-0.2228, 0.0, 0.4837)
 
 
 class StateEncoder(nn.Module):
@@ -41,7 +44,7 @@ class StateEncoder(nn.Module):
         position_scale: float = 4.0,
         position_center: Sequence[float] = (0.0, 0.0, 0.0),
         block_dim: int | None = None,
-        goal_ee_pos: Sequence[float] = (0.0, 0.0, 0.1),
+        goal_ee_pos: Sequence[float] = PARKED_EE_POS,
         table_height: float = 0.0,
         size_half_extents: Sequence[float] = tuple(SIZE_HALF_EXTENT[s] for s in SIZES),
     ) -> None:

@@ -6,5 +6,5 @@ position_dims: 3
 position_scale: 4.0          # metres -> about [-1, 1] on the 0.5 x 0.6 m table
 position_center: [0.0, 0.0, 0.0]
 block_dim: null              # null: the widest block (15 colors)
-goal_ee_pos: [0.0, 0.0, 0.1] # fixed agent position in the goal slots (the goal is defined by objects only)
-table_height: 0.0            # used for goal heights only when object_pos is not given
+goal_ee_pos: [-0.2228, 0.0, 0.4837]  # agent in the goal slots: the parked robot's EE of the env's goal renders
+table_height: 0.0            # table top is z = 0 in FrankaPushEnv; used for goal heights only when object_pos is not given
