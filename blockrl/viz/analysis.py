@@ -59,9 +59,12 @@ def novel_view_figure(
 
 
 def decomposition_figure(
-    preds: Sequence[np.ndarray], weights: Sequence[np.ndarray], slot_names: Sequence[str], targets: Sequence[np.ndarray] | None = None
+    preds: Sequence[np.ndarray], weights: Sequence[np.ndarray], slot_names: Sequence[str],
+    targets: Sequence[np.ndarray] | None = None, background: float = 0.0,
 ) -> np.ndarray:
-    """Per-slot decomposition (Fig. 7): per view, the prediction and each slot's share ``rgb * w + white``.
+    """Per-slot decomposition (Fig. 7): per view, the prediction and each slot's share ``rgb * w + bg (1 - w)``.
+
+    The default black ``background`` keeps a white table/background slot visible.
 
     ``preds`` ``[H, W, 3]`` and ``weights`` ``[H, W, N]`` per row (view or scene).
     """
@@ -73,7 +76,7 @@ def decomposition_figure(
     for i, (p, w) in enumerate(zip(preds, weights)):
         w = np.asarray(w)
         row = ([upscale(targets[i], s)] if targets is not None else []) + [upscale(p, s)]
-        row += [upscale(composite(p, w[..., k]), s) for k in range(n)]
+        row += [upscale(composite(p, w[..., k], background), s) for k in range(n)]
         rows.append(row)
     cols = (["ground truth"] if targets is not None else []) + ["prediction"] + list(slot_names)
     return image_grid(rows, col_labels=cols)

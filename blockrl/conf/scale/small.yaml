@@ -10,3 +10,41 @@ dataset:  # blockrl.data (conf/dataset/*.yaml): scenes per part, image size, vie
   chunk_size: 64
   franka3d: {num_train: 3000, num_test: 100, num_views: 6}
   clevr3d: {num_train: 3000, num_test: 200, num_views: 6}
+analyze:  # blockrl-analyze (conf/analyze.yaml)
+  num_scenes: 200
+  dci_estimators: 50
+  kmeans_k: 10
+rl:  # blockrl-train / blockrl-eval (conf/train.yaml, conf/eval.yaml): sizes; algorithm constants live in train.yaml
+  num_envs: 8
+  frames: [100000, 600000, 1200000]
+  batch_size: 256
+  buffer_size: 100000
+  warmup_episodes: 16
+  epoch_episodes: 40
+  eval_every: 10000
+  eval_episodes: 32
+  eval_envs: 8
+  checkpoint_every: 10000
+  eval_goals: 96
+  eval_seeds: 3
+encoder:  # blockrl.encoders (conf/encoder/*.yaml): SceneModel sizes
+  num_slots: 5
+  slot_dim: 64
+  num_blocks: 8
+  num_prototypes: 16
+  slot_iters: 3
+  slot_mlp_hidden: 256
+  lambda_mask: 0.5
+  ray_encoding: {origin_octaves: 8, origin_start: -2, dir_octaves: 8, dir_start: 0}
+  srt: {conv_blocks: [[32, 64], [64, 128], [128, 256]], out_dim: 256, depth: 3, heads: 4, dim_head: 64, mlp_dim: 512}
+  decoder: {depth: 2, heads: 4, dim_head: 16, mlp_dim: 128, mix_dim: 64, render_hidden: 128, render_layers: 3}
+pretrain:  # blockrl-pretrain (conf/pretrain.yaml)
+  steps: 20000
+  batch_size: 8
+  num_input_views: 3
+  rays_per_scene: 1024
+  lr: 4.0e-4
+  warmup_steps: 500
+  eval_every: 1000
+  eval_scenes: 32
+  ckpt_every: 500

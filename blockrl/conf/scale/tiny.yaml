@@ -10,3 +10,41 @@ dataset:  # blockrl.data (conf/dataset/*.yaml): scenes per part, image size, vie
   chunk_size: 16
   franka3d: {num_train: 24, num_test: 8, num_views: 6}
   clevr3d: {num_train: 24, num_test: 8, num_views: 6}
+analyze:  # blockrl-analyze (conf/analyze.yaml)
+  num_scenes: 16
+  dci_estimators: 20
+  kmeans_k: 4
+rl:  # blockrl-train / blockrl-eval (conf/train.yaml, conf/eval.yaml): sizes; algorithm constants live in train.yaml
+  num_envs: 2
+  frames: 240            # env steps (per object count when a list)
+  batch_size: 32
+  buffer_size: 20000
+  warmup_episodes: 2
+  epoch_episodes: 4      # ECRL's exploration decay runs from 10K to 10(K+1) epochs of this many episodes
+  eval_every: 240
+  eval_episodes: 4
+  eval_envs: 2
+  checkpoint_every: 240
+  eval_goals: 4          # blockrl-eval: goals per seed
+  eval_seeds: 1
+encoder:  # blockrl.encoders (conf/encoder/*.yaml): SceneModel sizes
+  num_slots: 5
+  slot_dim: 32
+  num_blocks: 4
+  num_prototypes: 8
+  slot_iters: 2
+  slot_mlp_hidden: 64
+  lambda_mask: 0.5
+  ray_encoding: {origin_octaves: 4, origin_start: -1, dir_octaves: 6, dir_start: 0}
+  srt: {conv_blocks: [[16, 32], [32, 64]], out_dim: 64, depth: 1, heads: 2, dim_head: 32, mlp_dim: 128}
+  decoder: {depth: 1, heads: 2, dim_head: 16, mlp_dim: 64, mix_dim: 32, render_hidden: 64, render_layers: 2}
+pretrain:  # blockrl-pretrain (conf/pretrain.yaml)
+  steps: 300
+  batch_size: 4
+  num_input_views: 3
+  rays_per_scene: 256
+  lr: 1.0e-3
+  warmup_steps: 20
+  eval_every: 100
+  eval_scenes: 8
+  ckpt_every: 100

@@ -1,0 +1,381 @@
+"""``blockrl-analyze``: metrics and figures of a pretrained scene model (paper Sec. 4.1, App. B.1, B.2).
+
+    blockrl-analyze checkpoint=runs/enc/checkpoint.pt data=data/franka3d-tiny out=runs/enc/analysis
+
+On the first ``num_scenes`` scenes of the dataset's ``part`` it encodes the first ``num_input_views`` views
+(multi-view) and, for Table 7, the first view alone (single-view), renders every *other* view in full and writes:
+
+- ``metrics.json``: PSNR and FG-ARI on the novel views, DCI (D, C, I, the importance matrix), per setting
+  (``multi_view``, ``single_view``), the position blocks and the k-means cluster/factor agreement;
+- ``novel_views.png`` (GT vs prediction, segments), ``decomposition.png`` (per-slot shares), ``block_swaps.png``
+  (the block most important for each factor swapped between two objects, re-rendered from novel views; Fig. 3),
+  ``kmeans/block_<m>.png`` (clusters of each block with object crops; Fig. 9), ``importance.png`` (Fig. 10),
+  ``importance_single_view.png``.
+
+Objects are matched to slots by Hungarian matching of mask IoU on the novel views; objects not visible in any
+novel view are left out of DCI and k-means. Layouts with blocks (block-slot models) get the blocks that DCI finds
+dominated by x, y written into the checkpoint's ``layout.position_blocks`` (atomically, everything else kept),
+which the Block Transformer policy reads. Layouts without blocks (OSRT) are analysed with ``dci.num_blocks``
+contiguous pseudo-blocks of their slots, and their checkpoint is left unchanged.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import hydra
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tqdm import tqdm
+
+from blockrl.metrics import (
+    compute_dci,
+    fg_ari,
+    find_position_blocks,
+    gather_slots,
+    match_slots_to_objects,
+    mean_ignoring_nan,
+    novel_views,
+    psnr,
+)
+from blockrl.utils.io import load_checkpoint, prepare_out, save_checkpoint, write_metrics
+from blockrl.viz.analysis import decomposition_figure, importance_heatmap, kmeans_figure, novel_view_figure, swap_figure
+from blockrl.viz.images import composite, crop_to_mask, save_png, stack_vertical
+
+MATCH_MODES = ("auto", "objects", "all")
+
+
+@dataclass
+class Collected:
+    """What one pass over the scenes gathers (one view setting)."""
+
+    psnr: list[float] = field(default_factory=list)  # per scene
+    fg_ari: list[float] = field(default_factory=list)
+    codes: list[np.ndarray] = field(default_factory=list)  # per visible object [D]
+    factors: list[np.ndarray] = field(default_factory=list)  # [F']
+    crops: list[np.ndarray] = field(default_factory=list)  # [c, c, 3] uint8
+    iou: list[float] = field(default_factory=list)
+    figures: list[dict] = field(default_factory=list)  # a few scenes kept whole for the pictures
+    factor_names: tuple[str, ...] = ()
+
+    def summary(self) -> dict:
+        return {
+            "psnr": float(np.mean(self.psnr)) if self.psnr else float("nan"),
+            "fg_ari": mean_ignoring_nan(torch.tensor(self.fg_ari)) if self.fg_ari else float("nan"),
+            "num_scenes": len(self.psnr),
+            "num_objects": len(self.codes),
+            "mean_match_iou": float(np.mean(self.iou)) if self.iou else float("nan"),
+        }
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device={name!r} but CUDA is not available; use device=cpu or device=auto")
+    return torch.device(name)
+
+
+def candidate_slots(model, mode: str) -> list[int]:
+    """Slots that may be matched to objects: the layout's object slots for a model trained with slot roles
+    (block-slot, or mask losses), every slot for OSRT (whose slots have no roles)."""
+    if mode not in MATCH_MODES:
+        raise ValueError(f"match_slots={mode!r}; allowed values are {list(MATCH_MODES)}")
+    layout = model.layout
+    if mode == "auto":
+        cfg = getattr(model, "config", {}) or {}
+        has_roles = layout.num_blocks is not None or cfg.get("lambda_bg", 0) or cfg.get("lambda_agent", 0)
+        mode = "objects" if has_roles else "all"
+    return list(layout.objects) if mode == "objects" else list(range(layout.num_slots))
+
+
+def slot_names(model) -> list[str]:
+    lay = model.layout
+    names = []
+    for i in range(lay.num_slots):
+        names.append("bg" if i in lay.background else "agent" if i in lay.agent else f"slot {i}")
+    return names
+
+
+@torch.no_grad()
+def collect(model, ds, scenes: list[int], batch_size: int, candidates: list[int], keep: int, crop: int,
+            device: torch.device, ignore_ids) -> Collected:
+    """Encode, render the novel views, score and match every scene of ``scenes``."""
+    from blockrl.data.factors import factor_table
+
+    out = Collected()
+    h, w = ds.height, ds.width
+    for start in tqdm(range(0, len(scenes), batch_size), desc="analyze", unit="batch", leave=False):
+        b = ds.__getitems__(scenes[start:start + batch_size]).to(device)
+        slots = model.encode(b["input_pixels"], b["input_extrinsics"], b["input_intrinsics"])
+        rgb, weights = model.render(slots, b["target_origins"], b["target_dirs"])
+        rgb = rgb.clamp(0, 1)
+        seg = b["target_seg"]
+        out.psnr += psnr(rgb, b["target_rgb"]).tolist()
+        out.fg_ari += fg_ari(weights, seg, ignore_ids).tolist()
+        values, names = factor_table(b.cpu())
+        out.factor_names = tuple(names)
+        k = values.shape[1]
+        match = match_slots_to_objects(weights, seg, k, candidate_slots=candidates)
+        matched = gather_slots(slots, match.slot_index).cpu()
+        nb, t = rgb.shape[0], b["target_views"].shape[1]
+        rgb_v = rgb.view(nb, t, h, w, 3).cpu()
+        gt_v = b["target_rgb"].view(nb, t, h, w, 3).cpu()
+        w_v = weights.view(nb, t, h, w, -1).cpu()
+        arg_v = w_v.argmax(-1)
+        for i in range(nb):
+            for o in range(k):
+                if not match.visible[i, o]:
+                    continue
+                s = int(match.slot_index[i, o])
+                area = (arg_v[i] == s).flatten(1).sum(1)
+                view = int(area.argmax())
+                out.codes.append(matched[i, o].numpy())
+                out.factors.append(values[i, o].numpy())
+                out.iou.append(float(match.iou[i, o]))
+                out.crops.append(crop_to_mask(composite(gt_v[i, view], w_v[i, view, ..., s]), arg_v[i, view] == s, crop))
+            if len(out.figures) < keep:
+                out.figures.append({
+                    "scene": int(b["scene_index"][i]),
+                    "inputs": b["input_pixels"][i].cpu().numpy(),
+                    "targets": gt_v[i].numpy(), "preds": rgb_v[i].numpy(), "weights": w_v[i].numpy(),
+                    "seg": seg[i].view(t, h, w).cpu().numpy(), "slots": slots[i].cpu(),
+                    "origins": b["target_origins"][i].cpu(), "dirs": b["target_dirs"][i].cpu(),
+                    "match": match.slot_index[i].tolist(), "visible": match.visible[i].tolist(),
+                    "match_iou": match.iou[i].tolist(),
+                })
+    return out
+
+
+def run_dci(col: Collected, num_blocks: int, dcfg) -> dict | None:
+    """DCI of the matched slots; ``None`` (with the reason in the metrics) when there are too few objects."""
+    if len(col.codes) < 8:
+        return None
+    from blockrl.data.factors import is_categorical
+
+    names = list(col.factor_names)
+    return compute_dci(
+        np.stack(col.codes), np.stack(col.factors), num_blocks, factor_names=names,
+        continuous=[not is_categorical(n) for n in names], num_bins=int(dcfg.num_bins),
+        train_frac=float(dcfg.train_frac), n_estimators=int(dcfg.n_estimators), max_depth=int(dcfg.max_depth),
+        seed=int(dcfg.seed),
+    )
+
+
+@torch.no_grad()
+def block_swaps(model, fig: dict, importance: np.ndarray, factor_names: list[str], num_blocks: int,
+                num_views: int, h: int, w: int, device: torch.device) -> tuple[np.ndarray, dict] | None:
+    """Swap, between the scene's two best-matched visible objects, the block most important for each factor."""
+    vis = [o for o, v in enumerate(fig["visible"]) if v]
+    if len(vis) < 2:
+        return None
+    a, b = sorted(vis, key=lambda o: -fig["match_iou"][o])[:2]
+    sa, sb = fig["match"][a], fig["match"][b]
+    slots = fig["slots"]
+    d = slots.shape[-1] // num_blocks
+    variants, names = [slots], ["original"]
+    for j, f in enumerate(factor_names):
+        m = int(np.argmax(importance[:, j]))
+        z = slots.clone()
+        z[[sa, sb], m * d:(m + 1) * d] = slots[[sb, sa], m * d:(m + 1) * d]
+        variants.append(z)
+        names.append(f"{f}: b{m}")
+    z = slots.clone()
+    z[[sa, sb]] = slots[[sb, sa]]
+    variants.append(z)
+    names.append("whole slot")
+    t = fig["targets"].shape[0]
+    nv = min(num_views, t)
+    rays = slice(0, nv * h * w)
+    batch = torch.stack(variants).to(device)
+    o = fig["origins"][rays].expand(len(variants), -1, -1).to(batch.device)
+    dvec = fig["dirs"][rays].expand(len(variants), -1, -1).to(batch.device)
+    rgb, _ = model.render(batch, o, dvec)
+    rgb = rgb.clamp(0, 1).view(len(variants), nv, h, w, 3).cpu().numpy()
+    rows = [[rgb[c, v] for c in range(len(variants))] for v in range(nv)]
+    img = swap_figure(rows, [f"novel {v}" for v in range(nv)], names)
+    info = {"scene": fig["scene"], "objects": [a, b], "slots": [sa, sb], "columns": names}
+    return img, info
+
+
+def kmeans_blocks(col: Collected, num_blocks: int, kcfg, seed: int, out_dir: Path) -> dict:
+    """K-means (k clusters) of each block over the matched objects; one PNG per block and the NMI of the
+    clusters with each ground-truth factor (which attribute a block's clusters follow)."""
+    from sklearn.cluster import KMeans
+    from sklearn.metrics import normalized_mutual_info_score
+
+    from blockrl.data.factors import is_categorical
+
+    codes = np.stack(col.codes)
+    factors = np.stack(col.factors)
+    dim = codes.shape[1]
+    bd = dim // num_blocks
+    out_dir.mkdir(parents=True, exist_ok=True)
+    result = {}
+    for m in range(num_blocks):
+        x = codes[:, m * bd:(m + 1) * bd]
+        k = min(int(kcfg.k), np.unique(x, axis=0).shape[0])  # no more clusters than distinct codes
+        km = KMeans(n_clusters=k, n_init=4, random_state=seed).fit(x)
+        dist = np.linalg.norm(x - km.cluster_centers_[km.labels_], axis=1)
+        rows, labels = [], []
+        for c in range(k):
+            members = np.flatnonzero(km.labels_ == c)
+            members = members[np.argsort(dist[members])][: int(kcfg.examples)]
+            rows.append([col.crops[i] for i in members])
+            labels.append(f"cluster {c} ({int((km.labels_ == c).sum())})")
+        nmi = {}
+        for j, name in enumerate(col.factor_names):
+            y = factors[:, j]
+            if not is_categorical(name):
+                y = np.digitize(y, np.quantile(y, np.linspace(0, 1, k + 1)[1:-1]))
+            nmi[name] = float(normalized_mutual_info_score(y.astype(np.int64), km.labels_))
+        best = max(nmi, key=nmi.get)
+        save_png(out_dir / f"block_{m}.png", kmeans_figure(rows, labels, title=f"block {m}: clusters follow {best} (NMI {nmi[best]:.2f})"))
+        result[f"block_{m}"] = {"nmi": nmi, "best_factor": best}
+    return result
+
+
+def update_checkpoint(path: Path, position_blocks: list[int], analysis: dict) -> dict:
+    """Write ``layout.position_blocks`` and ``analysis`` into the checkpoint atomically (all else kept)."""
+    from blockrl.encoders.layout import SlotLayout
+
+    state = load_checkpoint(path)
+    layout = SlotLayout.from_dict(state["layout"]).with_position_blocks(position_blocks)
+    state["layout"] = layout.to_dict()
+    state["analysis"] = {**(state.get("analysis") or {}), **analysis}
+    save_checkpoint(path, state)
+    return state["layout"]
+
+
+def run_analysis(cfg: DictConfig, model=None) -> dict:
+    """The analysis of ``cfg`` (analyze.yaml); ``model`` analyses an in-memory scene model instead of loading
+    ``cfg.checkpoint`` (whose layout is still the one updated)."""
+    from blockrl.data.loader import MultiViewDataset
+    from blockrl.encoders.scene_model import load_scene_model
+
+    t0 = time.time()
+    out = prepare_out(cfg.out)
+    ckpt = Path(str(cfg.checkpoint)).expanduser()
+    device = _device(str(cfg.device))
+    torch.manual_seed(int(cfg.seed))
+    if model is None:
+        model = load_scene_model(ckpt, map_location=device)
+    model = model.to(device).eval()
+    layout = model.layout
+    num_blocks = layout.num_blocks or int(cfg.dci.num_blocks)
+    if layout.slot_dim % num_blocks:
+        raise ValueError(f"dci.num_blocks={num_blocks} does not divide the slot size {layout.slot_dim}")
+    probe = MultiViewDataset(cfg.data, cfg.part, num_input_views=1, full_view=True)
+    v = probe.num_views
+    n_in = int(cfg.num_input_views)
+    if not 1 <= n_in < v:
+        raise ValueError(f"num_input_views={n_in} must lie in 1..{v - 1}: the dataset has {v} views per scene and "
+                         "at least one must stay novel")
+    inputs = list(range(n_in))
+    targets = novel_views(v, inputs)
+    settings = {"multi_view": inputs, "single_view": [int(cfg.single_view)]}
+    if settings["single_view"][0] not in inputs:
+        raise ValueError(f"single_view={cfg.single_view} must be one of the multi-view inputs {inputs}, so both "
+                         "settings render the same novel views")
+    n = probe.num_scenes if cfg.num_scenes is None else min(int(cfg.num_scenes), probe.num_scenes)
+    scenes = list(range(n))
+    cands = candidate_slots(model, str(cfg.match_slots))
+    ignore = [int(i) for i in cfg.fg_ignore_ids]
+    metrics: dict[str, Any] = {
+        "checkpoint": str(ckpt), "data": str(cfg.data), "part": cfg.part, "num_views": v, "input_views": inputs,
+        "novel_views": targets, "candidate_slots": cands, "num_blocks": num_blocks,
+        "has_blocks": layout.num_blocks is not None, "fg_ignore_ids": ignore,
+    }
+    results: dict[str, Collected] = {}
+    dcis = {}
+    for name, views in settings.items():
+        ds = MultiViewDataset(cfg.data, cfg.part, input_views=views, target_views=targets, full_view=True)
+        col = collect(model, ds, scenes, int(cfg.batch_size), cands, int(cfg.figures.scenes) if name == "multi_view" else 0,
+                      int(cfg.kmeans.crop), device, ignore)
+        results[name] = col
+        s = col.summary()
+        dci = run_dci(col, num_blocks, cfg.dci)
+        dcis[name] = dci
+        if dci is None:
+            s.update(D=None, C=None, I=None, dci_error=f"only {len(col.codes)} visible matched objects (need 8)")
+        else:
+            s.update(D=dci.disentanglement, C=dci.completeness, I=dci.informativeness, dci=dci.to_dict())
+        metrics[name] = s
+    multi = results["multi_view"]
+    metrics.update({k: metrics["multi_view"][k] for k in ("psnr", "fg_ari", "D", "C", "I")})
+    metrics["table7"] = {n: {k: metrics[n][k] for k in ("psnr", "fg_ari", "D", "C", "I")} for n in settings}
+    files = []
+    h, w = probe.height, probe.width
+    # pictures -----------------------------------------------------------------------------------------------
+    if multi.figures:
+        nv_figs, dec_rows = [], []
+        for fig in multi.figures:
+            t = fig["targets"].shape[0]
+            per_view = [float(psnr(torch.from_numpy(fig["preds"][j:j + 1]), torch.from_numpy(fig["targets"][j:j + 1]))[0])
+                        for j in range(t)]
+            nv_figs.append(novel_view_figure(list(fig["inputs"]), list(fig["targets"]), list(fig["preds"]),
+                                             list(fig["seg"]), list(fig["weights"].argmax(-1)), per_view,
+                                             title=f"scene {fig['scene']}"))
+            nd = min(t, int(cfg.figures.views))
+            dec_rows.append(decomposition_figure(list(fig["preds"][:nd]), list(fig["weights"][:nd]), slot_names(model),
+                                                 targets=list(fig["targets"][:nd])))
+        files.append(save_png(out / "novel_views.png", stack_vertical(nv_figs, pad=10)))
+        files.append(save_png(out / "decomposition.png", stack_vertical(dec_rows, pad=10)))
+    for name, dci in dcis.items():
+        if dci is None:
+            continue
+        suffix = "" if name == "multi_view" else f"_{name}"
+        files.append(importance_heatmap(dci.importance.T, dci.factor_names, [f"b{m}" for m in range(num_blocks)],
+                                        out / f"importance{suffix}.png",
+                                        title=f"feature importance ({name.replace('_', '-')}): D {dci.disentanglement:.2f} "
+                                              f"C {dci.completeness:.2f} I {dci.informativeness:.2f}"))
+    dci = dcis["multi_view"]
+    if dci is not None:
+        swaps = []
+        for fig in multi.figures:
+            res = block_swaps(model, fig, dci.importance, dci.factor_names, num_blocks, int(cfg.figures.views), h, w,
+                               device)
+            if res is not None:
+                swaps.append(res)
+        if swaps:
+            files.append(save_png(out / "block_swaps.png", stack_vertical([s[0] for s in swaps], pad=12)))
+            metrics["block_swaps"] = [s[1] for s in swaps]
+        if len(multi.codes) >= 2:
+            metrics["kmeans"] = kmeans_blocks(multi, num_blocks, cfg.kmeans, int(cfg.seed), out / "kmeans")
+            files += sorted(str(p) for p in (out / "kmeans").glob("block_*.png"))
+        # position blocks -> checkpoint ---------------------------------------------------------------------
+        if "x" in dci.factor_names and "y" in dci.factor_names:
+            blocks, fallback = find_position_blocks(dci.importance, dci.factor_names, ("x", "y"),
+                                                    float(cfg.dci.position_threshold))
+            metrics["position_blocks"] = blocks
+            metrics["position_blocks_fallback"] = fallback
+            if layout.num_blocks is not None and cfg.update_checkpoint:
+                analysis = {"position_blocks": blocks, "position_blocks_fallback": fallback,
+                            "dci": {k: metrics["multi_view"][k] for k in ("D", "C", "I")},
+                            "importance": dci.importance.tolist(), "factor_names": dci.factor_names,
+                            "analysis_dir": str(out)}
+                metrics["checkpoint_layout"] = update_checkpoint(ckpt, blocks, analysis)
+            elif layout.num_blocks is None:
+                metrics["checkpoint_note"] = "layout has no blocks (OSRT): checkpoint left unchanged"
+    metrics["files"] = [str(Path(f).relative_to(out)) for f in files]
+    metrics["wall_s"] = time.time() - t0
+    write_metrics(out, metrics)
+    return metrics
+
+
+@hydra.main(config_path="../conf", config_name="analyze", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    for key in ("checkpoint", "data"):
+        if OmegaConf.is_missing(cfg, key):
+            raise ValueError(f"{key}=... is required (blockrl-analyze checkpoint=runs/enc/checkpoint.pt "
+                             "data=DIR out=DIR)")
+    m = run_analysis(cfg)
+    print(f"[blockrl-analyze] PSNR {m['psnr']:.2f}  FG-ARI {m['fg_ari']:.3f}  D {m['D']}  C {m['C']}  I {m['I']}  "
+          f"position blocks {m.get('position_blocks')} -> {cfg.out}/metrics.json")
+
+
+if __name__ == "__main__":
+    main()
