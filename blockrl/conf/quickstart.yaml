@@ -1,0 +1,26 @@
+# blockrl-quickstart out=quickstart
+# The whole chain at scale=tiny: dataset -> encoder pretraining -> analysis -> RL (oracle state and frozen
+# block-slot encoder) -> evaluation grid -> report. Each stage is a normal blockrl command whose folder lands in
+# ${out}/<stage>; a finished stage (its metrics.json exists) is skipped on rerun, so an interrupted quickstart resumes.
+defaults:
+  - common
+  - _self_
+scale: tiny
+dataset: franka3d
+encoder: blockslot
+policy: bt
+pretrain_steps: 300
+state_frames: 3000
+image_frames: 400
+eval_episodes: 4
+eval_seeds: 1
+wandb: false
+# extra overrides per stage, e.g. quickstart stage_overrides.pretrain='[pretrain.batch_size=4]'
+stage_overrides:
+  generate: []
+  pretrain: []
+  analyze: []
+  train_state: []
+  train_image: []
+  eval_state: []
+  eval_image: []
