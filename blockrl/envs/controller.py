@@ -35,8 +35,8 @@ class EEController:
         z_range: tuple[float, float] = (0.02, 0.035),
         x_range: tuple[float, float] = (-0.24, 0.20),
         y_range: tuple[float, float] = (-0.28, 0.28),
-        ik_iters: int = 30,
-        ik_tol: float = 2e-4,
+        ik_iters: int = 12,
+        ik_tol: float = 5e-4,
         ik_damping: float = 0.02,
         rot_weight: float = 0.5,
     ) -> None:
@@ -71,26 +71,33 @@ class EEController:
         d = self._scratch
         q = np.array(self.scene.robot_qpos() if q_init is None else q_init, dtype=np.float64)
         target = np.asarray(target, dtype=np.float64)
-        lam2 = self.ik_damping**2
+        reg = self.ik_damping**2 * np.eye(6)
+        R_t = self.target_rot
+        w = self.rot_weight
+        lo, hi = self._limits[:, 0], self._limits[:, 1]
+        J = np.empty((6, 7))
+        err = np.empty(6)
         for _ in range(self.ik_iters):
             d.qpos[self._qadr] = q
             mujoco.mj_kinematics(self.model, d)
-            pos = d.site_xpos[self._site]
-            rot = d.site_xmat[self._site].reshape(3, 3)
-            err_p = target - pos
-            err_r = 0.5 * np.cross(rot.T, self.target_rot.T).sum(axis=0)
-            if np.linalg.norm(err_p) < self.ik_tol and np.linalg.norm(err_r) < 10 * self.ik_tol:
+            err[:3] = target - d.site_xpos[self._site]
+            R = d.site_xmat[self._site].reshape(3, 3)
+            # orientation error 0.5 * sum_i R[:, i] x R_t[:, i], written out (np.cross is slow for 3-vectors)
+            a, b = R, R_t
+            err[3] = 0.5 * w * (a[1] @ b[2] - a[2] @ b[1])
+            err[4] = 0.5 * w * (a[2] @ b[0] - a[0] @ b[2])
+            err[5] = 0.5 * w * (a[0] @ b[1] - a[1] @ b[0])
+            if err[:3] @ err[:3] < self.ik_tol**2 and err[3:] @ err[3:] < (w * 5 * self.ik_tol) ** 2:
                 break
             mujoco.mj_comPos(self.model, d)
             mujoco.mj_jacSite(self.model, d, self._jacp, self._jacr, self._site)
-            J = np.concatenate([self._jacp[:, self._vadr], self.rot_weight * self._jacr[:, self._vadr]])
-            err = np.concatenate([err_p, self.rot_weight * err_r])
-            JJt = J @ J.T + lam2 * np.eye(6)
-            dq = J.T @ np.linalg.solve(JJt, err)
-            # null space: drift towards the ready posture
-            Jpinv = J.T @ np.linalg.inv(JJt)
-            dq += (np.eye(7) - Jpinv @ J) @ (0.1 * (panda_lib.HOME_QPOS - q))
-            q = np.clip(q + dq, self._limits[:, 0], self._limits[:, 1])
+            J[:3] = self._jacp[:, self._vadr]
+            J[3:] = w * self._jacr[:, self._vadr]
+            JJt = J @ J.T + reg
+            # null space: drift towards the ready posture without disturbing the task
+            v = 0.1 * (panda_lib.HOME_QPOS - q)
+            dq = J.T @ np.linalg.solve(JJt, err - J @ v) + v
+            q = np.minimum(np.maximum(q + dq, lo), hi)
         return q
 
     def command(self, target) -> np.ndarray:

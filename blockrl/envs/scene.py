@@ -136,8 +136,9 @@ class TabletopScene:
         root.visual.headlight.specular = (0.0, 0.0, 0.0)
         root.visual.map.znear = 0.01
         g = getattr(root.visual, "global")
-        g.offwidth = max(640, self.max_views * self.image_size)
-        g.offheight = max(480, self.image_size)
+        # exactly one row of views: a larger buffer costs clearing time on every render
+        g.offwidth = self.max_views * self.image_size
+        g.offheight = self.image_size
         root.statistic.extent = 2.0
         root.statistic.center = (0.0, 0.0, 0.0)
         root.default.geom.friction = (0.5, 0.005, 0.0001)
