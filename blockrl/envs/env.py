@@ -250,6 +250,7 @@ class FrankaPushEnv(EnvBase):
         specs: list[ObjectSpec] = self.sampler.sample(self.rng, self.num_objects)
         self.object_specs = specs
         self.scene.set_objects(specs)
+        self.scene.reset_state()
         self._factors = torch.tensor([s.factors() for s in specs], dtype=torch.int64)
         half = self.scene.object_half_extents()
         start_xy, goal_xy = self._spread(half), self._spread(half)
@@ -270,6 +271,23 @@ class FrankaPushEnv(EnvBase):
         false = torch.zeros(1, dtype=torch.bool)
         obs.update(done=false.clone(), terminated=false.clone(), truncated=false.clone())
         return TensorDict(obs, batch_size=(), device=self.device)
+
+    def render_goal(self, segmentation: bool = True):
+        """The current episode's goal scene as ``(rgb [V,H,W,3], seg [V,H,W] | None)``; the state is restored."""
+        if not self.render_pixels:
+            raise RuntimeError("render_goal needs render=True")
+        phys = self.scene.physics
+        state = phys.get_state().copy()
+        ctrl = phys.data.ctrl.copy()
+        self.scene.park_robot()
+        quats = self.scene.object_quats()
+        yaw = 2.0 * np.arctan2(quats[:, 3], quats[:, 0]) if self.random_yaw else None
+        self.scene.set_object_poses(self._goal_xy, yaw)
+        out = self.scene.render(self.cameras, segmentation=segmentation)
+        phys.set_state(state)
+        phys.data.ctrl[:] = ctrl
+        phys.forward()
+        return out
 
     def _check_action(self, action: torch.Tensor) -> np.ndarray:
         if not isinstance(action, torch.Tensor):

@@ -257,6 +257,18 @@ class TabletopScene:
         mujoco.mj_setConst(self._mj_model, scratch)
         self.park_unused()
 
+    def reset_state(self) -> None:
+        """Fresh simulation state (time, velocities, warm-starts, actuator filters) with the arm at ``HOME_QPOS``.
+
+        Call it before composing a new scene so that nothing depends on the previous one (determinism).
+        """
+        mujoco.mj_resetData(self._mj_model, self._mj_data)
+        self.park_unused()
+        if self.with_robot:
+            self.set_robot_qpos(panda_lib.HOME_QPOS)
+        else:
+            self.physics.forward()
+
     def park_unused(self) -> None:
         d = self.physics.data
         for i, spec in enumerate(self.specs):

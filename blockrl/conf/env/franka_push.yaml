@@ -1,0 +1,41 @@
+# env=franka_push: the goal-conditioned Franka Panda push task (blockrl.envs.FrankaPushEnv; ECRL's numbers).
+# Every key is a FrankaPushEnv argument; e.g. env.split=cg env.cameras=random:3 env.num_objects=3.
+_target_: blockrl.envs.FrankaPushEnv
+num_objects: 2                     # K objects (1..4); ECRL horizons 30/50/100 for 1/2/3
+cameras: [front, left, right]      # fixed views, or "random:N" (N hemisphere cameras drawn per episode)
+image_size: 64
+split: train                       # train | id | cg | cg_same_color | ood
+heldout_pairs:                     # (shape, color) pairs kept out of train/id and used by cg/cg_same_color
+  - [cube, green]
+  - [cube, purple]
+  - [cube, brown]
+  - [cylinder, red]
+  - [cylinder, yellow]
+  - [cylinder, gray]
+  - [cone, blue]
+  - [cone, cyan]
+  - [cone, orange]
+shapes: [cube, cylinder, cone]
+seed: ${seed}
+render: true                       # false: state-only env, no pixels and no GL context
+segmentation: true                 # false skips the segmentation render pass (faster pixel RL)
+action_scale: 0.125                # metres per unit action
+control_hz: 3.0                    # ECRL's 3 Hz control
+physics_timestep: 0.004            # sub-steps per control period = 1 / (control_hz * physics_timestep)
+z_range: [0.02, 0.035]             # pusher tip height above the table (m)
+x_range: [-0.24, 0.20]             # pusher tip workspace (m)
+y_range: [-0.28, 0.28]
+spawn_x: [-0.15, 0.15]             # object and goal spawn region (m)
+spawn_y: [-0.2, 0.2]
+min_spacing: 0.0495
+success_radius: 0.04               # R (m, xy)
+horizon: null                      # null: 30/50/100/150 steps for 1/2/3/4 objects (read by the trainer)
+terminate_on_success: false
+ee_start: [-0.21, 0.0, 0.035]
+random_yaw: false
+camera_sampler:                    # HemisphereSampler for cameras=random:N
+  target: [0.0, 0.0, 0.0]
+  azimuth: [-90.0, 90.0]
+  elevation: [20.0, 60.0]
+  radius: [0.9, 1.2]
+  fovy: 45.0
