@@ -1,1 +1,30 @@
-"""blockrl.encoders."""
+"""blockrl.encoders: 3D object-centric scene models (OSRT and the 3D block-slot representation).
+
+API (other parts code against this):
+
+- :class:`SceneModel` (``nn.Module``)
+    - ``encode(pixels [B,V,H,W,3] float in [0,1] or uint8, cam_extrinsics [B,V,4,4], cam_intrinsics [B,V,3,3])
+      -> slots [B,N,D]`` (float32) for any number of views V, seen or unseen cameras (OpenCV camera-to-world,
+      :mod:`blockrl.envs.cameras`). Under ``torch.no_grad()`` the image-independent ray part of the first conv is
+      cached per camera set (fixed RL cameras pay it once).
+    - ``render(slots, ray_origins [B,R,3], ray_dirs [B,R,3], chunk=None) -> (rgb [B,R,3] in [0,1],
+      slot_weights [B,R,N])``, ``chunk`` rays at a time (default ``render_chunk``) for full images.
+    - ``layout -> SlotLayout``: background slot 0, agent slots ``1..num_agent_slots`` (none when 0, clevr3d),
+      objects the rest; ``num_blocks`` = M for block-slot models, ``None`` for OSRT. ``set_layout`` adopts an
+      analysed layout (``position_blocks``).
+    - ``loss(batch) -> dict(loss, recon, mask_bg, mask_agent, psnr)`` on a :func:`blockrl.data.make_loader` batch
+      (``input_pixels, input_extrinsics, input_intrinsics, target_origins, target_dirs, target_rgb, target_seg``).
+    - ``config`` (plain dict of constructor args), ``save(path, step=0, analysis=None)``.
+- :func:`build_scene_model(cfg, **overrides)`: from a dict/DictConfig (``_target_`` of ``conf/encoder/*.yaml``);
+  ``checkpoint: PATH`` loads a pretrained model.
+- :func:`load_scene_model(path) -> SceneModel`: checkpoint dict ``{config, model, layout, step, [analysis]}``
+  (``blockrl.utils.io``, ``weights_only=True``); a mismatched or corrupt checkpoint raises ``ValueError``.
+
+Parts: :mod:`.ray_encoding` (sin/cos octaves), :mod:`.srt` (conv stem + transformer), :mod:`.slot_attention`,
+:mod:`.block_slot` (Eq. 6/7, concept memory), :mod:`.decoder` (Slot Mixer), :mod:`.baselines` (naive variants
+for benchmarks), :mod:`.synthetic` (analytic scenes for tests).
+"""
+from blockrl.encoders.layout import SlotLayout
+from blockrl.encoders.scene_model import SLOT_UPDATES, SceneModel, build_scene_model, load_scene_model
+
+__all__ = ["SLOT_UPDATES", "SceneModel", "SlotLayout", "build_scene_model", "load_scene_model"]

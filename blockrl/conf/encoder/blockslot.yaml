@@ -1,0 +1,20 @@
+# encoder=blockslot: ours: 3D block-slot attention (Eq. 6/7) + background/agent mask losses (Eq. 4/5).
+# Instantiate with hydra.utils.instantiate(cfg.encoder) -> blockrl.encoders.SceneModel;
+# encoder.checkpoint=PATH loads a pretrained model instead. clevr3d (no robot): encoder.num_agent_slots=0 encoder.num_slots=4
+_target_: blockrl.encoders.build_scene_model
+name: blockslot
+checkpoint: null
+num_slots: ${scale.encoder.num_slots}
+slot_dim: ${scale.encoder.slot_dim}
+num_agent_slots: 1
+slot_update: blockslot
+num_blocks: ${scale.encoder.num_blocks}
+num_prototypes: ${scale.encoder.num_prototypes}
+slot_iters: ${scale.encoder.slot_iters}
+slot_mlp_hidden: ${scale.encoder.slot_mlp_hidden}
+ray_encoding: ${scale.encoder.ray_encoding}
+encoder: ${scale.encoder.srt}
+decoder: ${scale.encoder.decoder}
+lambda_bg: ${scale.encoder.lambda_mask}
+lambda_agent: ${scale.encoder.lambda_mask}
+render_chunk: 8192

@@ -1,0 +1,205 @@
+"""SceneModel: SRT encoder + (block-)slot attention + Slot Mixer decoder, its losses and its checkpoints.
+
+One class covers ``encoder=osrt`` (``slot_update="vanilla"``, no mask losses), ``encoder=blockslot``
+(``slot_update="blockslot"``: Eq. 6/7 updates, mask losses Eq. 4/5) and the App. B.4 ablations
+(``slot_update="vanilla"`` with mask losses; ``slot_update="all_blockslot"``; ``num_blocks``, ``num_prototypes``,
+``lambda_bg``/``lambda_agent``). The constructor's keyword arguments are the whole model config: they are what
+a checkpoint stores and what :func:`build_scene_model` accepts.
+"""
+from __future__ import annotations
+
+import inspect
+import os
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from blockrl.encoders.block_slot import BlockSlotUpdate
+from blockrl.encoders.decoder import SlotMixerDecoder
+from blockrl.encoders.layout import SlotLayout
+from blockrl.encoders.slot_attention import SlotAttention, VanillaUpdate
+from blockrl.encoders.srt import SRTEncoder
+from blockrl.utils.io import load_checkpoint, save_checkpoint
+
+SLOT_UPDATES = ("vanilla", "blockslot", "all_blockslot")
+BATCH_KEYS = ("input_pixels", "input_extrinsics", "input_intrinsics", "target_origins", "target_dirs", "target_rgb")
+
+
+class SceneModel(nn.Module):
+    def __init__(self, num_slots: int = 5, slot_dim: int = 64, num_agent_slots: int = 1,
+                 slot_update: str = "vanilla", num_blocks: int | None = None, num_prototypes: int = 16,
+                 slot_iters: int = 3, slot_mlp_hidden: int = 128, ray_encoding: dict | None = None,
+                 encoder: dict | None = None, decoder: dict | None = None, lambda_bg: float = 0.0,
+                 lambda_agent: float = 0.0, render_chunk: int = 8192) -> None:
+        super().__init__()
+        self._config = _plain({k: v for k, v in locals().items() if k in _ARGS})
+        if slot_update not in SLOT_UPDATES:
+            raise ValueError(f"slot_update must be one of {SLOT_UPDATES}, got {slot_update!r}")
+        if num_agent_slots < 0 or num_slots < 2 + num_agent_slots:
+            raise ValueError(f"num_slots={num_slots} must hold 1 background + {num_agent_slots} agent slot(s) "
+                             f"+ at least 1 object slot")
+        if slot_update != "vanilla" and (num_blocks is None or num_blocks < 1 or slot_dim % num_blocks):
+            raise ValueError(f"slot_update={slot_update!r} needs num_blocks dividing slot_dim={slot_dim}, "
+                             f"got num_blocks={num_blocks}")
+        ray_encoding = dict(ray_encoding or {})
+        self.encoder = SRTEncoder(ray_encoding=ray_encoding, **dict(encoder or {}))
+        num_special = 1 + num_agent_slots
+        if slot_update == "vanilla":
+            update = VanillaUpdate(slot_dim, slot_mlp_hidden)
+        else:
+            update = BlockSlotUpdate(num_slots, slot_dim, num_special, num_blocks, num_prototypes, slot_mlp_hidden,
+                                     mode="mixed" if slot_update == "blockslot" else "all_block")
+        self.slot_attention = SlotAttention(num_slots, slot_dim, self.encoder.out_dim, slot_iters,
+                                            slot_mlp_hidden, update=update)
+        self.decoder = SlotMixerDecoder(slot_dim, ray_encoding=ray_encoding, **dict(decoder or {}))
+        self.lambda_bg, self.lambda_agent = float(lambda_bg), float(lambda_agent)
+        self.render_chunk = int(render_chunk)
+        self._layout = SlotLayout(num_slots=num_slots, slot_dim=slot_dim, background=(0,),
+                                  agent=tuple(range(1, num_special)), objects=tuple(range(num_special, num_slots)),
+                                  num_blocks=None if slot_update == "vanilla" else num_blocks)
+
+    # contract ---------------------------------------------------------------------------------------------
+    @property
+    def config(self) -> dict:
+        """Plain-dict constructor arguments (what checkpoints store)."""
+        return dict(self._config)
+
+    @property
+    def layout(self) -> SlotLayout:
+        return self._layout
+
+    def set_layout(self, layout: SlotLayout) -> None:
+        """Adopt an analysed layout (e.g. with ``position_blocks``); its slot roles must match this model's."""
+        mine = self._layout.to_dict()
+        theirs = layout.to_dict()
+        diff = [k for k in mine if k != "position_blocks" and mine[k] != theirs[k]]
+        if diff:
+            raise ValueError(f"layout does not match the model on {diff}: model {mine}, given {theirs}")
+        self._layout = layout
+
+    def encode(self, pixels: torch.Tensor, cam_extrinsics: torch.Tensor, cam_intrinsics: torch.Tensor) -> torch.Tensor:
+        """``pixels [B,V,H,W,3]`` (float in [0,1] or uint8), cameras ``[B,V,4,4]``, ``[B,V,3,3]`` -> ``slots [B,N,D]``."""
+        if pixels.dim() != 5 or pixels.shape[-1] != 3:
+            raise ValueError(f"encode expects pixels [B,V,H,W,3], got {tuple(pixels.shape)}")
+        b, v = pixels.shape[:2]
+        if cam_extrinsics.shape != (b, v, 4, 4) or cam_intrinsics.shape != (b, v, 3, 3):
+            raise ValueError(f"encode expects cam_extrinsics [{b},{v},4,4] and cam_intrinsics [{b},{v},3,3], got "
+                             f"{tuple(cam_extrinsics.shape)} and {tuple(cam_intrinsics.shape)}")
+        if pixels.dtype == torch.uint8:
+            pixels = pixels.float() / 255.0
+        elif not pixels.is_floating_point():
+            raise ValueError(f"pixels must be uint8 or float in [0,1], got {pixels.dtype}")
+        tokens = self.encoder(pixels.float(), cam_extrinsics, cam_intrinsics)
+        return self.slot_attention(tokens).float()
+
+    def render(self, slots: torch.Tensor, ray_origins: torch.Tensor, ray_dirs: torch.Tensor,
+               chunk: int | None = None):
+        """``slots [B,N,D], rays [B,R,3] -> (rgb [B,R,3], slot_weights [B,R,N])``, ``chunk`` rays at a time."""
+        if slots.dim() != 3 or ray_origins.dim() != 3 or ray_origins.shape != ray_dirs.shape or ray_origins.shape[-1] != 3:
+            raise ValueError(f"render expects slots [B,N,D] and rays [B,R,3]; got {tuple(slots.shape)}, "
+                             f"{tuple(ray_origins.shape)}, {tuple(ray_dirs.shape)}")
+        chunk = chunk or self.render_chunk
+        r = ray_origins.shape[1]
+        if r <= chunk:
+            return self.decoder(slots, ray_origins, ray_dirs)
+        parts = [self.decoder(slots, ray_origins[:, i:i + chunk], ray_dirs[:, i:i + chunk]) for i in range(0, r, chunk)]
+        return torch.cat([p[0] for p in parts], 1), torch.cat([p[1] for p in parts], 1)
+
+    def forward(self, pixels, cam_extrinsics, cam_intrinsics, ray_origins, ray_dirs):
+        return self.render(self.encode(pixels, cam_extrinsics, cam_intrinsics), ray_origins, ray_dirs)
+
+    def loss(self, batch) -> dict[str, torch.Tensor]:
+        """Eq. 5 on a loader batch: ``recon`` (Eq. 3, mean over rays and channels) + lambda * mask losses (Eq. 4,
+        averaged over sampled rays instead of summed, so lambdas are relative to ``recon``)."""
+        missing = [k for k in BATCH_KEYS if k not in batch.keys()]
+        if missing:
+            raise KeyError(f"batch lacks {missing}; a SceneModel batch needs {list(BATCH_KEYS)} (+ target_seg)")
+        slots = self.encode(batch["input_pixels"], batch["input_extrinsics"], batch["input_intrinsics"])
+        rgb, w = self.decoder(slots, batch["target_origins"], batch["target_dirs"])
+        target = batch["target_rgb"].float()
+        recon = F.mse_loss(rgb, target)
+        zero = recon.new_zeros(())
+        out = {"recon": recon, "mask_bg": zero, "mask_agent": zero}
+        total = recon
+        if "target_seg" in batch.keys():
+            seg = batch["target_seg"]
+            terms = [("mask_bg", self._layout.background, seg == 0, self.lambda_bg)]
+            if self._layout.agent:
+                terms.append(("mask_agent", self._layout.agent, seg == 1, self.lambda_agent))
+            for name, idx, gt, lam in terms:
+                w_role = w[..., list(idx)].sum(-1, keepdim=True)
+                m = ((w_role * rgb - gt.unsqueeze(-1).float() * target) ** 2).sum(-1).mean()
+                out[name] = m
+                if lam:
+                    total = total + lam * m
+        elif self.lambda_bg or self.lambda_agent:
+            raise KeyError("mask losses are enabled (lambda_bg/lambda_agent > 0) but the batch has no target_seg")
+        out["loss"] = total
+        out["psnr"] = -10.0 * torch.log10(recon.detach().clamp_min(1e-10))
+        return out
+
+    # checkpoints ------------------------------------------------------------------------------------------
+    def checkpoint_state(self, step: int = 0, analysis: dict | None = None) -> dict:
+        state = {"config": self.config, "model": self.state_dict(), "layout": self._layout.to_dict(), "step": int(step)}
+        if analysis is not None:
+            state["analysis"] = analysis
+        return state
+
+    def save(self, path: str | os.PathLike, step: int = 0, analysis: dict | None = None, **extra) -> None:
+        save_checkpoint(path, {**self.checkpoint_state(step, analysis), **extra})
+
+
+_ARGS = [p for p in inspect.signature(SceneModel.__init__).parameters if p != "self"]
+
+
+def _plain(obj: Any) -> Any:
+    try:
+        from omegaconf import DictConfig, ListConfig, OmegaConf
+
+        if isinstance(obj, (DictConfig, ListConfig)):
+            return OmegaConf.to_container(obj, resolve=True)
+    except ImportError:  # pragma: no cover
+        pass
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    return obj
+
+
+def build_scene_model(cfg: Any = None, **overrides) -> SceneModel:
+    """A SceneModel from a config (dict / DictConfig / Hydra node) and keyword overrides.
+
+    Keys ``_target_`` and ``name`` are ignored; ``checkpoint: PATH`` loads that pretrained model instead (the
+    ``encoder.checkpoint=...`` of ``blockrl-train``). Unknown keys raise, naming the allowed ones.
+    """
+    c = {**(_plain(cfg) or {}), **_plain(overrides)}
+    for k in ("_target_", "_recursive_", "_convert_", "name"):
+        c.pop(k, None)
+    ckpt = c.pop("checkpoint", None)
+    if ckpt:
+        return load_scene_model(ckpt)
+    unknown = sorted(set(c) - set(_ARGS))
+    if unknown:
+        raise ValueError(f"unknown scene-model config keys {unknown}; allowed: {_ARGS} (+ checkpoint, name)")
+    return SceneModel(**c)
+
+
+def load_scene_model(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> SceneModel:
+    """Rebuild a SceneModel from a checkpoint written by :meth:`SceneModel.save` or ``blockrl-pretrain``."""
+    state = load_checkpoint(path, map_location=map_location)
+    missing = [k for k in ("config", "model", "layout") if k not in state]
+    if missing:
+        raise ValueError(f"checkpoint {path} is not a scene-model checkpoint: it lacks {missing} "
+                         f"(has {sorted(state)})")
+    try:
+        model = build_scene_model(state["config"])
+        model.load_state_dict(state["model"])
+        model.set_layout(SlotLayout.from_dict(state["layout"]))
+    except (RuntimeError, ValueError, TypeError) as e:
+        raise ValueError(f"checkpoint {path} does not match its scene-model config: {e}") from e
+    model.checkpoint_step = int(state.get("step", 0))
+    model.analysis = state.get("analysis")
+    return model
