@@ -299,3 +299,17 @@ def test_blockrl_generate_entry_point(tmp_path):
         assert (full.dataset.num_train, full.dataset.num_test) == (30000, 200)
         full = compose("generate", overrides=["scale=paper", "dataset=clevr3d", "out=x"])
         assert (full.dataset.num_train, full.dataset.num_test) == (20000, 1000)
+
+
+@pytest.mark.parametrize("cfg", [CLEVR, dict(FRANKA, height=16, width=16)], ids=["clevr3d", "franka3d"])
+def test_scene_does_not_depend_on_history(cfg):
+    """What makes worker counts irrelevant: a scene is the same whatever the generator rendered before it."""
+    from blockrl.data.generate import build_generator, sample_scene
+
+    a, b = build_generator(cfg), build_generator(cfg)
+    for i in (5, 0, 1):
+        sample_scene(a, 0, "train", i)
+    x, y = sample_scene(a, 0, "train", 3), sample_scene(b, 0, "train", 3)
+    a.close(), b.close()
+    for k in x:
+        assert np.array_equal(x[k], y[k]), k

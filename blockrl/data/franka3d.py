@@ -6,10 +6,12 @@ non-overlapping random xy on the table with random yaw; the arm in a random pose
 hemisphere (azimuth -90..90 degrees) looking at the workspace; optionally the fixed RL views too.
 
 Robot poses (``robot_pose``):
-- ``ik`` (default): the pusher tip is driven to a uniformly random point of the workspace box above the table
-  by damped-least-squares inverse kinematics from a randomly perturbed home posture (joints clipped to their
-  limits). This is where random end-effector actions take the arm, without simulating the rollouts, and it
-  spreads the arm over the whole table; poses whose tip would sit inside an object are redrawn.
+- ``actions`` (default, as the paper's "random actions"): the arm starts at rest with its pusher tip at a
+  uniformly random point of the workspace box, then takes ``num_actions`` random end-effector actions (deltas in
+  ``[-1,1]^3`` times ``action_scale`` metres, the push task's controller and physics), pushing any object in its way.
+  ``object_pos`` is read after the actions; a scene whose object leaves the table is redrawn.
+- ``ik``: the tip at a random workspace point by the env controller's IK from a perturbed home posture (static,
+  objects untouched; poses whose tip would sit inside an object are redrawn).
 - ``joints``: home posture plus uniform joint noise of ``joint_noise`` radians, within limits, tip above the table.
 
 Stored keys: those of DESIGN.md plus ``ee_pos [3]``; with ``fixed_views`` also ``fixed_pixels [Vf,H,W,3]``,
@@ -27,7 +29,7 @@ from blockrl.data.sampling import sample_positions
 from blockrl.envs import attributes as A
 from blockrl.envs.cameras import CameraPose, HemisphereSampler
 
-ROBOT_POSES = ("ik", "joints")
+ROBOT_POSES = ("actions", "ik", "joints")
 
 
 class Franka3DGenerator:
@@ -49,9 +51,11 @@ class Franka3DGenerator:
         shapes: Sequence[str] = A.ENV_SHAPES,
         heldout_pairs: Sequence[Sequence[str]] = A.DEFAULT_HELDOUT_PAIRS,
         area: Sequence[float] = (0.2, 0.25),
-        robot_pose: str = "ik",
-        workspace_low: Sequence[float] = (-0.25, -0.3, 0.02),
-        workspace_high: Sequence[float] = (0.25, 0.3, 0.35),
+        robot_pose: str = "actions",
+        num_actions: int = 4,
+        action_scale: float = 0.125,
+        workspace_low: Sequence[float] = (-0.24, -0.28, 0.02),
+        workspace_high: Sequence[float] = (0.2, 0.28, 0.35),
         joint_noise: float = 0.6,
         camera_target: Sequence[float] = (-0.1, 0.0, 0.1),
         azimuth: Sequence[float] = (-90.0, 90.0),
@@ -75,6 +79,8 @@ class Franka3DGenerator:
         self.robot_pose = robot_pose
         self.workspace = (np.asarray(workspace_low, float), np.asarray(workspace_high, float))
         self.joint_noise = float(joint_noise)
+        self.num_actions, self.action_scale = int(num_actions), float(action_scale)
+        self._controller = None
         self.cameras = HemisphereSampler(tuple(camera_target), tuple(azimuth), tuple(elevation), tuple(radius), fovy)
         from blockrl.envs.cameras import fixed_camera
 
@@ -91,8 +97,6 @@ class Franka3DGenerator:
                 num_objects=self.num_objects, with_robot=True, image_size=self.height, shapes=self.shapes,
                 max_views=max(self.num_views, len(self.fixed), 1),
             )
-            m = self._scene.physics.model
-            self._ee_site = m.name2id("panda/ee", "site")
         return self._scene
 
     def counts(self) -> dict[str, int]:
@@ -131,65 +135,66 @@ class Franka3DGenerator:
         }
 
     # --- robot poses --------------------------------------------------------------------------------------------
-    def _ik(self, q0: np.ndarray, target: np.ndarray, iters: int = 60, damping: float = 0.05) -> np.ndarray:
-        """Damped least squares on the pusher-tip position; joints stay within their limits."""
-        import mujoco
+    @property
+    def controller(self):
+        if self._controller is None:
+            from blockrl.envs.controller import EEController
 
-        from blockrl.envs.panda import JOINT_LIMITS
+            lo, hi = self.workspace
+            self._controller = EEController(self.scene, x_range=(lo[0], hi[0]), y_range=(lo[1], hi[1]),
+                                            z_range=(lo[2], hi[2]))
+        return self._controller
 
-        scene = self.scene
-        m, d = scene.physics.model.ptr, scene.physics.data.ptr
-        qadr, vadr = scene._arm_qadr, scene._arm_vadr
-        q = q0.copy()
-        jac = np.zeros((3, m.nv))
-        for _ in range(iters):
-            d.qpos[qadr] = q
-            mujoco.mj_kinematics(m, d)
-            mujoco.mj_comPos(m, d)
-            err = target - d.site_xpos[self._ee_site]
-            if np.linalg.norm(err) < 2e-3:
-                break
-            mujoco.mj_jacSite(m, d, jac, None, self._ee_site)
-            J = jac[:, vadr]
-            dq = J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(3), err)
-            q = np.clip(q + dq, JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1])
-        return q
+    def _tip_clear(self, obj_xy: np.ndarray, obj_h: np.ndarray) -> bool:
+        tip = self.scene.ee_pos()
+        near = np.linalg.norm(obj_xy - tip[:2], axis=1) < obj_h * np.sqrt(2) + 0.03
+        return tip[2] >= 0.01 and not np.any(near & (tip[2] < 2 * obj_h + 0.02))
 
-    def _robot_qpos(self, rng: np.random.Generator, obj_xy: np.ndarray, obj_h: np.ndarray) -> np.ndarray:
+    def _pose_robot(self, rng: np.random.Generator, obj_xy: np.ndarray, obj_h: np.ndarray) -> None:
+        """Put the arm in a random pose (``robot_pose``); ``actions`` also moves objects it pushes."""
         from blockrl.envs.panda import HOME_QPOS, JOINT_LIMITS
 
         lo, hi = JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1]
         scene = self.scene
-        q = HOME_QPOS
+        if self.robot_pose == "actions":
+            ctrl = self.controller
+            ctrl.reset_to(rng.uniform(*self.workspace))
+            for _ in range(self.num_actions):
+                ctrl.move(scene.ee_pos() + self.action_scale * rng.uniform(-1.0, 1.0, size=3))
+            return
         for _ in range(50):
             if self.robot_pose == "ik":
                 q0 = np.clip(HOME_QPOS + rng.uniform(-0.3, 0.3, size=7), lo, hi)
-                q = self._ik(q0, rng.uniform(*self.workspace))
+                q = self.controller.ik(rng.uniform(*self.workspace), q0)
             else:
                 q = np.clip(HOME_QPOS + rng.uniform(-self.joint_noise, self.joint_noise, size=7), lo, hi)
             scene.set_robot_qpos(q)
-            tip = scene.ee_pos()
-            if tip[2] < 0.01:
-                continue
-            near = np.linalg.norm(obj_xy - tip[:2], axis=1) < obj_h * np.sqrt(2) + 0.03
-            if np.any(near & (tip[2] < 2 * obj_h + 0.02)):
-                continue  # the tip would be inside an object
-            return q
-        return q  # rare: keep the last (valid, within-limits) pose
+            if self._tip_clear(obj_xy, obj_h):
+                return  # otherwise redraw: the tip would be inside an object or the table
 
     # --- sampling -------------------------------------------------------------------------------------------------
     def sample(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
         """One scene as a dict of numpy arrays with the shapes of :meth:`keys`."""
-        specs = self.sampler.sample(rng, self.num_objects)
-        half = np.array([s.half_extent for s in specs])
-        ax, ay = self.area
-        xy = sample_positions(rng, list(half * np.sqrt(2.0)), (-ax, -ay), (ax, ay))
-        yaw = rng.uniform(0.0, np.pi / 2, size=self.num_objects)
-        cams: list[CameraPose] = self.cameras.sample(rng, self.num_views)
+        from blockrl.envs.scene import TABLE_HALF
+
+        import mujoco
+
         scene = self.scene
-        scene.set_objects(specs)
-        scene.set_object_poses(xy, yaw)
-        self._robot_qpos(rng, xy, half)
+        # fresh simulation state (warm-starts, actuator filters, time): a scene must not depend on the previous one
+        mujoco.mj_resetData(scene.physics.model.ptr, scene.physics.data.ptr)
+        for _ in range(20):  # redraw (from the same stream) in the rare case an object is pushed off the table
+            specs = self.sampler.sample(rng, self.num_objects)
+            half = np.array([s.half_extent for s in specs])
+            ax, ay = self.area
+            xy = sample_positions(rng, list(half * np.sqrt(2.0)), (-ax, -ay), (ax, ay))
+            yaw = rng.uniform(0.0, np.pi / 2, size=self.num_objects)
+            scene.set_objects(specs)
+            scene.set_object_poses(xy, yaw)
+            self._pose_robot(rng, xy, half)
+            pos = scene.object_positions()[: self.num_objects]
+            if np.all(np.abs(pos[:, :2]) < np.asarray(TABLE_HALF) - 0.01) and np.all(pos[:, 2] > 0.5 * half):
+                break
+        cams: list[CameraPose] = self.cameras.sample(rng, self.num_views)
         rgb, seg = scene.render(cams, height=self.height, width=self.width)
         ext, K = scene.camera_matrices(cams, self.height, self.width)
         out = {
@@ -198,7 +203,7 @@ class Franka3DGenerator:
             "cam_extrinsics": ext,
             "cam_intrinsics": K,
             "object_factors": np.array([s.factors() for s in specs], dtype=np.int64),
-            "object_pos": scene.object_positions()[: self.num_objects].astype(np.float32),
+            "object_pos": pos.astype(np.float32),
             "ee_pos": scene.ee_pos().astype(np.float32),
         }
         if self.fixed:
@@ -208,6 +213,7 @@ class Franka3DGenerator:
         return out
 
     def close(self) -> None:
+        self._controller = None
         if self._scene is not None:
             self._scene.close()
             self._scene = None

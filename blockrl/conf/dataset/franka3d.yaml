@@ -11,9 +11,11 @@ num_objects: 3
 split: train            # AttributeSampler split: train keeps the CG (shape, color) pairs out of the data
 shapes: [cube, cylinder, cone]
 area: [0.2, 0.25]       # object xy within +-area (metres) of the table centre
-robot_pose: ik          # ik (tip to random workspace points) | joints (home + uniform joint noise)
-workspace_low: [-0.25, -0.3, 0.02]
-workspace_high: [0.25, 0.3, 0.35]
+robot_pose: actions     # actions (random EE actions with physics) | ik (static IK pose) | joints (joint noise)
+num_actions: 4          # random actions from a random rest pose (robot_pose=actions)
+action_scale: 0.125     # metres per unit action, as the push task
+workspace_low: [-0.24, -0.28, 0.02]   # the pusher tip's box (metres)
+workspace_high: [0.2, 0.28, 0.35]
 joint_noise: 0.6
 camera_target: [-0.1, 0.0, 0.1]
 azimuth: [-90.0, 90.0]  # front hemisphere
