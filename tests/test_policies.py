@@ -210,6 +210,8 @@ def test_td3_loss_twin_critics(name, deactivate_vmap):
         weights = [k for k in params.keys() if k.endswith("weight")]
         assert all(params[k].shape[0] == 2 for k in weights)
         assert any(not torch.allclose(params[k][0], params[k][1]) for k in weights)  # twins are distinct nets
+        # only float weights in the parameter TensorDicts that TD3Loss vmaps and soft-updates
+        assert all(p.is_floating_point() for p in params.values())
         out = loss(random_batch(LAYOUT, 16))
     (out["loss_actor"] + out["loss_qvalue"]).backward()
     assert torch.isfinite(out["loss_actor"]) and torch.isfinite(out["loss_qvalue"])
@@ -284,3 +286,26 @@ def test_hydra_configs(name, scale):
         assert (f.embed_dim, f.num_heads, f.mlp_hidden) == (64, 8, 256)
     actor = get_policy(cfg.policy).make_actor(LAYOUT)
     assert actor.module(slots(2), slots(2, seed=1)).shape == (2, 3)
+
+
+def test_scipy_matcher_refuses_vmap_with_a_clear_error():
+    net = get_policy("bt", matcher="scipy", **SMALL).build_net(LAYOUT, critic=False)
+    s, g = slots(2, 4), slots(2, 4, seed=1)
+    with pytest.raises(RuntimeError, match="deactivate_vmap=True"):
+        torch.func.vmap(net)(s, g)
+    # outside vmap scipy and brute force agree
+    bf = get_policy("bt", matcher="bruteforce", **SMALL).build_net(LAYOUT, critic=False)
+    bf.load_state_dict(net.state_dict())
+    torch.testing.assert_close(bf(s, g), net(s, g))
+
+
+@pytest.mark.parametrize("name", ["eit", "bt", "mlp"])
+def test_state_dict_round_trip_with_saved_layout(name):
+    """What a checkpoint needs: the layout as a dict plus the weights rebuild the same network."""
+    torch.manual_seed(0)
+    f = factory(name)
+    actor = f.make_actor(LAYOUT)
+    rebuilt = f.make_actor(SlotLayout.from_dict(LAYOUT.to_dict()))
+    rebuilt.load_state_dict(actor.state_dict())
+    s, g = slots(3), slots(3, seed=1)
+    torch.testing.assert_close(rebuilt.module(s, g), actor.module(s, g))

@@ -88,7 +88,7 @@ class BTNet(SlotNet):
     def _forward(self, slots, goal_slots, action):
         h = self.object_features(slots, goal_slots) + self.type_embed[_OBJECT]
         tokens = [h]
-        if self.agent_idx.numel():
+        if self.agent_idx:
             tokens.append(self.agent_proj(self.agents(slots)) + self.type_embed[_AGENT_NOW])
             tokens.append(self.agent_proj(self.agents(goal_slots)) + self.type_embed[_AGENT_GOAL])
         if self.critic:

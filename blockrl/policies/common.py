@@ -105,13 +105,24 @@ def check_slots(layout: SlotLayout, slots: torch.Tensor, name: str = SLOTS_KEY) 
         )
 
 
+def select_slots(x: torch.Tensor, idx: tuple[int, ...]) -> torch.Tensor:
+    """``x[..., idx, :]``: a view for a contiguous run of indices, else ``index_select``.
+
+    Indices stay Python tuples rather than module buffers, so TD3Loss's parameter TensorDicts (which it
+    vmaps, copies and soft-updates) hold only float weights.
+    """
+    if idx and list(idx) == list(range(idx[0], idx[0] + len(idx))):
+        return x[..., idx[0] : idx[0] + len(idx), :]
+    return x.index_select(-2, torch.as_tensor(idx, dtype=torch.long, device=x.device))
+
+
 def check_action(action: torch.Tensor, action_dim: int) -> None:
     if action.shape[-1:] != (action_dim,):
         raise ValueError(f"action has shape {tuple(action.shape)}, expected [*, {action_dim}]")
 
 
 class SlotNet(nn.Module):
-    """Base of the policy networks: holds the layout's slot indices as buffers and flattens batch dims.
+    """Base of the policy networks: reads slot roles from the layout and flattens batch dims.
 
     Subclasses implement ``_forward(slots [B,N,D], goal_slots [B,N,D], action [B,A] | None) -> [B, out]``.
     """
@@ -127,14 +138,14 @@ class SlotNet(nn.Module):
         self.layout = layout
         self.action_dim = action_dim
         self.critic = critic
-        self.register_buffer("agent_idx", torch.tensor(layout.agent, dtype=torch.long), persistent=False)
-        self.register_buffer("object_idx", torch.tensor(layout.objects, dtype=torch.long), persistent=False)
+        self.agent_idx = tuple(layout.agent)
+        self.object_idx = tuple(layout.objects)
 
     def agents(self, slots: torch.Tensor) -> torch.Tensor:
-        return slots.index_select(-2, self.agent_idx)
+        return select_slots(slots, self.agent_idx)
 
     def objects(self, slots: torch.Tensor) -> torch.Tensor:
-        return slots.index_select(-2, self.object_idx)
+        return select_slots(slots, self.object_idx)
 
     def forward(self, slots: torch.Tensor, goal_slots: torch.Tensor, action: torch.Tensor | None = None):
         check_slots(self.layout, slots, SLOTS_KEY)

@@ -13,7 +13,7 @@ import torch
 from torch import nn
 
 from blockrl.encoders.layout import SlotLayout
-from blockrl.policies.common import AttentionBlock, QueryPool, SlotNet, mlp
+from blockrl.policies.common import AttentionBlock, QueryPool, SlotNet, mlp, select_slots
 
 
 class EITNet(SlotNet):
@@ -28,9 +28,7 @@ class EITNet(SlotNet):
         head_layers: int = 3,
     ) -> None:
         super().__init__(layout, action_dim, critic)
-        self.register_buffer(
-            "entity_idx", torch.tensor(layout.agent + layout.objects, dtype=torch.long), persistent=False
-        )
+        self.entity_idx = tuple(layout.agent + layout.objects)
         d = layout.slot_dim
         self.entity_proj = nn.Linear(d, embed_dim)
         self.goal_proj = nn.Linear(d, embed_dim)
@@ -44,8 +42,8 @@ class EITNet(SlotNet):
         self.head = mlp(n_pooled * embed_dim, mlp_hidden, 1 if critic else action_dim, head_layers)
 
     def _forward(self, slots, goal_slots, action):
-        x = self.entity_proj(slots.index_select(-2, self.entity_idx))
-        g = self.goal_proj(goal_slots.index_select(-2, self.entity_idx))
+        x = self.entity_proj(select_slots(slots, self.entity_idx))
+        g = self.goal_proj(select_slots(goal_slots, self.entity_idx))
         if self.critic:
             x = torch.cat([self.action_proj(action).unsqueeze(-2), x], dim=-2)
         x = self.self_attn1(x)

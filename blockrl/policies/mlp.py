@@ -4,7 +4,7 @@ from __future__ import annotations
 import torch
 
 from blockrl.encoders.layout import SlotLayout
-from blockrl.policies.common import SlotNet, mlp
+from blockrl.policies.common import SlotNet, mlp, select_slots
 
 
 class MLPNet(SlotNet):
@@ -20,12 +20,12 @@ class MLPNet(SlotNet):
     ) -> None:
         super().__init__(layout, action_dim, critic)
         used = layout.agent + layout.objects
-        self.register_buffer("used_idx", torch.tensor(used, dtype=torch.long), persistent=False)
+        self.used_idx = tuple(used)
         in_dim = 2 * len(used) * layout.slot_dim + (action_dim if critic else 0)
         self.net = mlp(in_dim, mlp_hidden, 1 if critic else action_dim, num_layers)
 
     def _forward(self, slots, goal_slots, action):
-        parts = [slots.index_select(-2, self.used_idx).flatten(-2), goal_slots.index_select(-2, self.used_idx).flatten(-2)]
+        parts = [select_slots(slots, self.used_idx).flatten(-2), select_slots(goal_slots, self.used_idx).flatten(-2)]
         if self.critic:
             parts.append(action)
         return self.net(torch.cat(parts, dim=-1))
