@@ -263,3 +263,26 @@ def test_real_scene_model_end_to_end(tmp_path, spheres):
     from blockrl.encoders.scene_model import load_scene_model
 
     assert load_scene_model(ckpt).layout.position_blocks == tuple(m["position_blocks"])
+
+
+@pytest.mark.slow
+def test_console_chain_generate_pretrain_analyze(tmp_path):
+    """The user's commands: blockrl-generate -> blockrl-pretrain -> blockrl-analyze at scale=tiny (about a minute)."""
+    import subprocess
+    import sys
+
+    bindir = Path(sys.executable).parent
+    data, enc, out = tmp_path / "d", tmp_path / "enc", tmp_path / "analysis"
+    common = ["scale=tiny", "wandb=false"]
+    for argv in (
+        ["blockrl-generate", "dataset=franka3d", f"out={data}"],
+        ["blockrl-pretrain", "encoder=blockslot", f"data={data}", "steps=5", f"out={enc}"],
+        ["blockrl-analyze", f"checkpoint={enc / 'checkpoint.pt'}", f"data={data}", f"out={out}"],
+    ):
+        res = subprocess.run([str(bindir / argv[0]), *argv[1:], *common], cwd=tmp_path, capture_output=True, text=True)
+        assert res.returncode == 0, f"{argv[0]} failed:\n{res.stderr[-3000:]}"
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["novel_views"] and np.isfinite(m["psnr"]) and set(m["table7"]) == {"multi_view", "single_view"}
+    assert (out / "novel_views.png").is_file() and (out / "importance.png").is_file()
+    layout = load_checkpoint(enc / "checkpoint.pt")["layout"]
+    assert list(layout["position_blocks"]) == m["position_blocks"]
