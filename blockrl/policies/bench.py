@@ -124,3 +124,49 @@ def update_throughput(
         "updates_per_s": num_updates / dt,
         "ms_per_update": 1000 * dt / num_updates,
     }
+
+
+SCALES = {  # conf/scale/*.yaml policy sections
+    "tiny": dict(embed_dim=32, num_heads=4, mlp_hidden=64, head_layers=2),
+    "small": dict(embed_dim=64, num_heads=4, mlp_hidden=128, head_layers=3),
+    "paper": dict(embed_dim=64, num_heads=8, mlp_hidden=256, head_layers=3),
+}
+
+
+def main(argv=None) -> None:
+    """``python -m blockrl.policies.bench --policies eit,bt --scale paper``: prints one JSON object."""
+    import argparse
+    import json
+    import warnings
+
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--policies", default="eit,bt")
+    ap.add_argument("--scale", default="paper", choices=sorted(SCALES))
+    ap.add_argument("--num-objects", type=int, default=3)
+    ap.add_argument("--batch-size", type=int, default=512)
+    ap.add_argument("--updates", type=int, default=10)
+    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--vmap", choices=["default", "on", "off", "both"], default="default",
+                    help="TD3Loss vmap over the twin critics (default: the factory's deactivate_vmap)")
+    args = ap.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    from blockrl.encoders.state import StateEncoder
+
+    layout = StateEncoder(args.num_objects).layout
+    modes = {"default": [None], "on": [False], "off": [True], "both": [True, False]}[args.vmap]
+    results = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for name in args.policies.split(","):
+            kw = SCALES[args.scale] if name != "mlp" else {"mlp_hidden": SCALES[args.scale]["mlp_hidden"]}
+            for dv in modes:
+                r = update_throughput(name, layout, args.batch_size, args.updates, deactivate_vmap=dv,
+                                      device=args.device, **kw)
+                results.append(r)
+    print(json.dumps({"benchmark": "policy_update_throughput", "scale": args.scale, "results": results}))
+
+
+if __name__ == "__main__":
+    main()

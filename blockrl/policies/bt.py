@@ -71,7 +71,7 @@ class BTNet(SlotNet):
         self.agent_proj = nn.Linear(d, embed_dim)
         self.type_embed = nn.Parameter(0.02 * torch.randn(4, embed_dim))
         if critic:
-            self.action_proj = nn.Sequential(nn.Linear(action_dim, mlp_hidden), nn.ReLU(), nn.Linear(mlp_hidden, embed_dim))
+            self.action_proj = nn.Linear(action_dim, embed_dim)  # App. A.1: "linearly projected action"
         self.self_attn = nn.ModuleList(AttentionBlock(embed_dim, num_heads, mlp_hidden) for _ in range(self_layers))
         self.pool = QueryPool(embed_dim, num_heads, mlp_hidden, num_queries=1)
         self.head = mlp((2 if critic else 1) * embed_dim, mlp_hidden, 1 if critic else action_dim, head_layers)
