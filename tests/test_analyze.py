@@ -286,3 +286,10 @@ def test_console_chain_generate_pretrain_analyze(tmp_path):
     assert (out / "novel_views.png").is_file() and (out / "importance.png").is_file()
     layout = load_checkpoint(enc / "checkpoint.pt")["layout"]
     assert list(layout["position_blocks"]) == m["position_blocks"]
+
+
+def test_display_ids_share_colours_with_ground_truth():
+    lay = SlotLayout(num_slots=6, slot_dim=8, background=(0,), agent=(1,), objects=(2, 3, 4, 5), num_blocks=2)
+    assert analyze.display_ids(lay, [4, 2], with_roles=True).tolist() == [0, 1, 3, 4, 2, 5]
+    # without roles (OSRT) the nominal background/agent slots are just unmatched slots
+    assert analyze.display_ids(lay, [0, 5], with_roles=False).tolist() == [2, 4, 5, 6, 7, 3]

@@ -1,5 +1,6 @@
 """Tests of blockrl.viz: image grids, labels, segmentation colours, crops, curves and analysis figures."""
 import csv
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -72,8 +73,12 @@ def test_curves_from_csv(tmp_path):
     g, m, s = curves.mean_std_curve([(np.array([0.0, 2.0]), np.array([0.0, 2.0])), (np.array([1.0, 2.0]), np.array([3.0, 3.0]))])
     assert g.tolist() == [0.0, 1.0, 2.0] and m.tolist() == [0.0, 2.0, 2.5] and s[0] == 0.0
     assert curves.smooth(np.array([1.0, 3.0, 5.0]), 2).tolist() == [1.0, 2.0, 4.0]
-    with pytest.raises(KeyError, match="no column"):
+    with pytest.raises(KeyError, match="no log has a column"):
         curves.plot_curves(tmp_path / "s0.csv", tmp_path / "d.png", y=["nope"])
+    with pytest.raises(KeyError, match="x column"):
+        curves.plot_curves(tmp_path / "s0.csv", tmp_path / "d.png", y=["loss"], x="frames")
+    # a column only some logs have (eval metrics not logged yet) is skipped, not an error
+    assert Path(curves.plot_curves(tmp_path / "s0.csv", tmp_path / "e.png", y=["loss", "later"])).is_file()
     with pytest.raises(FileNotFoundError):
         curves.read_csv(tmp_path / "missing.csv")
 

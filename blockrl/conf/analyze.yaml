@@ -31,3 +31,4 @@ kmeans:
 figures:
   scenes: 2
   views: 3
+curves: [recon, mask_bg, mask_agent, psnr, eval_psnr, eval_fg_ari]  # pretrain.csv columns drawn (Fig. 11)

@@ -10,7 +10,7 @@ On the first ``num_scenes`` scenes of the dataset's ``part`` it encodes the firs
 - ``novel_views.png`` (GT vs prediction, segments), ``decomposition.png`` (per-slot shares), ``block_swaps.png``
   (the block most important for each factor swapped between two objects, re-rendered from novel views; Fig. 3),
   ``kmeans/block_<m>.png`` (clusters of each block with object crops; Fig. 9), ``importance.png`` (Fig. 10),
-  ``importance_single_view.png``.
+  ``importance_single_view.png``, and ``pretrain_curves.png`` when ``pretrain.csv`` lies beside the checkpoint.
 
 Objects are matched to slots by Hungarian matching of mask IoU on the novel views; objects not visible in any
 novel view are left out of DCI and k-means. Layouts with blocks (block-slot models) get the blocks that DCI finds
@@ -90,6 +90,23 @@ def candidate_slots(model, mode: str) -> list[int]:
         has_roles = layout.num_blocks is not None or cfg.get("lambda_bg", 0) or cfg.get("lambda_agent", 0)
         mode = "objects" if has_roles else "all"
     return list(layout.objects) if mode == "objects" else list(range(layout.num_slots))
+
+
+def display_ids(layout, match: list[int], with_roles: bool) -> np.ndarray:
+    """Segmentation id to draw each slot with, so slot masks and ground-truth segments share colours: the slot
+    matched to object k gets id 2+k, background/agent slots (models with roles) 0/1, any other slot 2+K+j."""
+    k = len(match)
+    ids = np.full(layout.num_slots, -1, dtype=np.int64)
+    for o, s in enumerate(match):
+        ids[s] = 2 + o
+    if with_roles:
+        for s in layout.background:
+            ids[s] = 0 if ids[s] < 0 else ids[s]
+        for s in layout.agent:
+            ids[s] = 1 if ids[s] < 0 else ids[s]
+    rest = np.flatnonzero(ids < 0)
+    ids[rest] = 2 + k + np.arange(rest.size)
+    return ids
 
 
 def slot_names(model) -> list[str]:
@@ -316,8 +333,9 @@ def run_analysis(cfg: DictConfig, model=None) -> dict:
             t = fig["targets"].shape[0]
             per_view = [float(psnr(torch.from_numpy(fig["preds"][j:j + 1]), torch.from_numpy(fig["targets"][j:j + 1]))[0])
                         for j in range(t)]
+            ids = display_ids(layout, fig["match"], cands == list(layout.objects))
             nv_figs.append(novel_view_figure(list(fig["inputs"]), list(fig["targets"]), list(fig["preds"]),
-                                             list(fig["seg"]), list(fig["weights"].argmax(-1)), per_view,
+                                             list(fig["seg"]), list(ids[fig["weights"].argmax(-1)]), per_view,
                                              title=f"scene {fig['scene']}"))
             nd = min(t, int(cfg.figures.views))
             dec_rows.append(decomposition_figure(list(fig["preds"][:nd]), list(fig["weights"][:nd]), slot_names(model),
@@ -360,6 +378,14 @@ def run_analysis(cfg: DictConfig, model=None) -> dict:
                 metrics["checkpoint_layout"] = update_checkpoint(ckpt, blocks, analysis)
             elif layout.num_blocks is None:
                 metrics["checkpoint_note"] = "layout has no blocks (OSRT): checkpoint left unchanged"
+    log = ckpt.parent / "pretrain.csv"  # the pretraining curves (Fig. 11), when the checkpoint has its log beside it
+    if log.is_file():
+        from blockrl.viz.curves import plot_curves
+
+        try:
+            files.append(plot_curves(log, out / "pretrain_curves.png", y=list(cfg.curves), title="pretraining"))
+        except (KeyError, ValueError) as e:
+            metrics["curves_note"] = f"pretraining curves not drawn: {e}"
     metrics["files"] = [str(Path(f).relative_to(out)) for f in files]
     metrics["wall_s"] = time.time() - t0
     write_metrics(out, metrics)

@@ -87,7 +87,8 @@ def plot_curves(
 
     Args:
         runs: ``{label: csv path or [csv paths of seeds]}``, or one CSV path.
-        y: metric columns (default: every column but ``x`` of the first CSV).
+        y: metric columns (default: every column but ``x`` of the first CSV); columns no CSV has are skipped
+            (all missing: ``KeyError``).
         window: moving-average window applied to each run before averaging seeds.
     """
     import matplotlib
@@ -106,6 +107,13 @@ def plot_curves(
         y = [c for c in first if c != x and not np.all(np.isnan(first[c]))]
     if not y:
         raise ValueError("no metric column to plot")
+    present = {c for runs_ in data.values() for _, cols in runs_ for c in cols}
+    if x not in present:
+        raise KeyError(f"no log has the x column {x!r}; columns are {sorted(present)}")
+    absent = [c for c in y if c not in present]
+    if len(absent) == len(y):
+        raise KeyError(f"no log has a column among {list(y)}; columns are {sorted(present)}")
+    y = [c for c in y if c in present]  # columns some runs lack (e.g. eval metrics not logged yet) are skipped
     n = len(y)
     ncols = min(n, 3)
     nrows = (n + ncols - 1) // ncols
@@ -114,13 +122,19 @@ def plot_curves(
         for name, runs_ in data.items():
             series = []
             for p, cols in runs_:
+                if col not in cols or x not in cols:
+                    continue
                 xs, ys = _series(cols, x, col, p)
                 series.append((xs, smooth(ys, window)))
+            if not series:
+                continue
             if len(series) == 1:
-                ax.plot(*series[0], label=name, lw=1.4)
+                xs_, ys_ = series[0]
+                ax.plot(xs_, ys_, label=name, lw=1.4, marker="o" if xs_.size < 30 else None, ms=3)
             else:
                 g, m, s = mean_std_curve(series)
-                (line,) = ax.plot(g, m, label=f"{name} (n={len(series)})", lw=1.4)
+                (line,) = ax.plot(g, m, label=f"{name} (n={len(series)})", lw=1.4, marker="o" if g.size < 30 else None,
+                                  ms=3)
                 ax.fill_between(g, m - s, m + s, color=line.get_color(), alpha=0.2, lw=0)
         ax.set_title(col, fontsize=10)
         ax.set_xlabel(x)
