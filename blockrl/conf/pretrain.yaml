@@ -30,6 +30,7 @@ ckpt_every: ${scale.pretrain.ckpt_every}
 log_every: 10
 render_chunk: 8192
 resume: false
+stop_at: null            # stop (with a checkpoint) after this step: time-boxed jobs, preemption tests
 amp: auto                 # auto (bf16 on CUDA and on AMX/AVX512-BF16 CPUs) | bf16 | none
 compile: false            # torch.compile the loss (CUDA)
 device: auto              # auto | cpu | cuda

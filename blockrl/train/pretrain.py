@@ -310,6 +310,7 @@ def run(cfg: DictConfig) -> dict:
     window: list[dict] = []
     t0, ran = time.perf_counter(), 0
     evals: dict = {}
+    gnorm = torch.zeros(())
     bar = tqdm(range(start, steps), initial=start, total=steps, desc="pretrain", disable=not main or not cfg.progress)
     for step in bar:
         batch = _to(data.train_batch(step), device)
@@ -351,8 +352,12 @@ def run(cfg: DictConfig) -> dict:
         if int(cfg.eval_every) > 0 and (done % int(cfg.eval_every) == 0) and done != steps and main:
             evals = evaluate(model, data, cfg, device, amp_dtype)
             logger.log(evals, done)
-        if (int(cfg.ckpt_every) > 0 and done % int(cfg.ckpt_every) == 0) or done == steps:
+        stop_here = cfg.get("stop_at") is not None and done >= int(cfg.stop_at)
+        if (int(cfg.ckpt_every) > 0 and done % int(cfg.ckpt_every) == 0) or done == steps or stop_here:
             save(done)
+        if stop_here:
+            status = "stopped_at"
+            break
     wall = time.perf_counter() - t0
     digest = weights_digest(model)
     digests = [digest]
@@ -361,11 +366,11 @@ def run(cfg: DictConfig) -> dict:
         dist.all_gather_object(digests, digest)
     metrics: dict = {}
     if main:
-        if steps > 0:
+        if ran > 0:
             evals = evaluate(model, data, cfg, device, amp_dtype)
             logger.log(evals, steps)
         mean = {f"train_{k}": float(np.mean([w[k] for w in window])) for k in (window[0] if window else {})}
-        metrics = {"status": status, "step": steps, "encoder": str(cfg.encoder.get("name", "?")),
+        metrics = {"status": status, "step": start + ran, "encoder": str(cfg.encoder.get("name", "?")),
                    "scale": str(cfg.scale.get("name", "?")), **mean, **evals,
                    "steps_per_s": ran / wall if wall > 0 else 0.0, "wall_s": wall, "world_size": world,
                    "amp": str(amp_dtype).replace("torch.", "") if amp_dtype else "none",

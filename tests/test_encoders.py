@@ -1,0 +1,253 @@
+"""SceneModel family: shapes and layouts per config, invariances, block independence, reference equivalences,
+checkpoints and clear errors."""
+from __future__ import annotations
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
+
+import blockrl
+from blockrl.encoders import SceneModel, SlotLayout, build_scene_model, load_scene_model
+from blockrl.encoders.baselines import MaskedDenseBlockGRU
+from blockrl.encoders.block_slot import BlockSlotUpdate, GroupGRU
+from blockrl.encoders.decoder import mix_broadcast, mix_einsum
+from blockrl.encoders.synthetic import SyntheticScenes
+from pathlib import Path
+
+CONF = str(Path(blockrl.__file__).parent / "conf")
+ENCODERS = ["osrt", "blockslot", "blockslot_vanilla", "blockslot_allblock"]
+
+torch.set_num_threads(1)
+
+
+def encoder_cfg(name: str, *overrides: str):
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        return compose("pretrain", overrides=["data=synthetic", "out=/tmp/unused", f"encoder={name}", *overrides]).encoder
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    return SyntheticScenes(num_scenes=3, num_views=4, size=16, num_objects=2, seed=0)
+
+
+def small_model(**kw) -> SceneModel:
+    base = dict(num_slots=5, slot_dim=16, slot_update="blockslot", num_blocks=4, num_prototypes=6, slot_iters=2,
+                slot_mlp_hidden=32, ray_encoding=dict(origin_octaves=3, origin_start=-1, dir_octaves=3),
+                encoder=dict(conv_blocks=[[8, 16]], out_dim=24, depth=1, heads=2, dim_head=8, mlp_dim=32),
+                decoder=dict(depth=1, heads=2, dim_head=8, mlp_dim=32, mix_dim=16, render_hidden=32),
+                lambda_bg=0.5, lambda_agent=0.5)
+    base.update(kw)
+    return SceneModel(**base)
+
+
+@pytest.mark.parametrize("name", ENCODERS)
+@pytest.mark.parametrize("agents", [1, 0])
+def test_shapes_and_layout_every_config(name, agents, scenes):
+    torch.manual_seed(0)
+    cfg = encoder_cfg(name, f"encoder.num_agent_slots={agents}", f"encoder.num_slots={5 - (1 - agents)}")
+    model = instantiate(cfg)
+    assert isinstance(model, SceneModel)
+    lay = model.layout
+    n = 5 - (1 - agents)
+    assert lay.num_slots == n and lay.background == (0,)
+    assert lay.agent == ((1,) if agents else ())
+    assert lay.objects == tuple(range(1 + agents, n))
+    assert lay.num_blocks == (None if model.config["slot_update"] == "vanilla" else cfg.num_blocks)
+    b = scenes.batch(torch.tensor([0, 1]), 3, 40)
+    for v in (1, 3):  # multi-view and single-view
+        slots = model.encode(b["input_pixels"][:, :v], b["input_extrinsics"][:, :v], b["input_intrinsics"][:, :v])
+        assert slots.shape == (2, n, cfg.slot_dim) and slots.dtype == torch.float32
+    rgb, w = model.render(slots, b["target_origins"], b["target_dirs"])
+    assert rgb.shape == (2, 40, 3) and w.shape == (2, 40, n)
+    assert torch.all((rgb >= 0) & (rgb <= 1))
+    torch.testing.assert_close(w.sum(-1), torch.ones(2, 40))
+    out = model.loss(b)
+    assert set(out) == {"loss", "recon", "mask_bg", "mask_agent", "psnr"}
+    assert all(torch.isfinite(v) for v in out.values())
+    out["loss"].backward()
+    assert all(p.grad is not None for p in model.parameters() if p.requires_grad)
+
+
+def test_uint8_and_chunked_render_match(scenes):
+    torch.manual_seed(0)
+    m = small_model().eval()
+    b = scenes.batch(torch.tensor([0]), 2, 50)
+    u8 = (b["input_pixels"] * 255).round().to(torch.uint8)
+    with torch.no_grad():
+        s_f = m.encode(u8.float() / 255, b["input_extrinsics"], b["input_intrinsics"])
+        s_u = m.encode(u8, b["input_extrinsics"], b["input_intrinsics"])
+        torch.testing.assert_close(s_f, s_u)
+        full = m.render(s_f, b["target_origins"], b["target_dirs"], chunk=1000)
+        parts = m.render(s_f, b["target_origins"], b["target_dirs"], chunk=7)
+    torch.testing.assert_close(full[0], parts[0])
+    torch.testing.assert_close(full[1], parts[1])
+
+
+def test_split_stem_equals_fused_and_cache_is_exact(scenes):
+    torch.manual_seed(0)
+    m = small_model().eval()
+    b = scenes.batch(torch.tensor([0, 1]), 3, 10)
+    args = (b["input_pixels"], b["input_extrinsics"], b["input_intrinsics"])
+    with torch.no_grad():
+        split = m.encode(*args)
+        assert len(m.encoder._cache) == 1
+        cached = m.encode(*args)
+        m.encoder.stem_mode = "fused"
+        fused = m.encode(*args)
+        m.encoder.stem_mode = "split"
+        torch.testing.assert_close(split, fused, atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(split, cached)
+        m.encoder.stem.ray_conv.weight.add_(0.5)  # weights changed: the cached ray part must not be reused
+        changed = m.encode(*args)
+        m.encoder.clear_cache()
+        fresh = m.encode(*args)
+    torch.testing.assert_close(changed, fresh)
+    assert not torch.allclose(changed, split)
+    # with gradients on, nothing is cached and the ray conv gets a gradient
+    m.train()
+    m.encoder.clear_cache()
+    m.encode(*args).sum().backward()
+    assert not m.encoder._cache and m.encoder.stem.ray_conv.weight.grad is not None
+
+
+def test_osrt_object_slot_permutation_equivariance(scenes):
+    torch.manual_seed(0)
+    m = small_model(slot_update="vanilla", lambda_bg=0.0, lambda_agent=0.0).eval()
+    b = scenes.batch(torch.tensor([0, 1]), 3, 10)
+    with torch.no_grad():
+        tokens = m.encoder(b["input_pixels"], b["input_extrinsics"], b["input_intrinsics"])
+        init = m.slot_attention.init_slots
+        perm = torch.tensor([0, 1, 4, 2, 3])  # permute the object slots only
+        base = m.slot_attention(tokens, init)
+        permuted = m.slot_attention(tokens, init[perm])
+        torch.testing.assert_close(permuted, base[:, perm], atol=1e-5, rtol=1e-5)
+        # the decoder's image is invariant to the slot order; its weights permute with the slots
+        rgb, w = m.render(base, b["target_origins"], b["target_dirs"])
+        rgb_p, w_p = m.render(base[:, perm], b["target_origins"], b["target_dirs"])
+    torch.testing.assert_close(rgb, rgb_p, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(w[..., perm], w_p, atol=1e-5, rtol=1e-5)
+
+
+def test_block_independence():
+    torch.manual_seed(0)
+    upd = BlockSlotUpdate(num_slots=5, slot_dim=16, num_special=2, num_blocks=4, num_prototypes=5, mlp_hidden=32)
+    z, u = torch.randn(2, 3, 16), torch.randn(2, 3, 16)
+    base = upd.block_step(z, u)  # [2, 3 object slots, 4 blocks, 4]
+    u2 = u.clone()
+    u2[1, 2, 4:8] += 1.0  # change block 1 of object slot 2 in scene 1
+    diff = (upd.block_step(z, u2) - base).abs().amax(-1)
+    assert diff[1, 2, 1] > 1e-3
+    diff[1, 2, 1] = 0
+    assert diff.max() == 0  # every other block and slot is untouched
+    # the concept-memory readout is per block too
+    blocks = torch.randn(2, 3, 4, 4)
+    blocks2 = blocks.clone()
+    blocks2[0, 1, 3] += torch.randn(4)  # (a constant shift would vanish in the LayerNorm)
+    rd = (upd.memory(blocks2) - upd.memory(blocks)).abs().amax(-1)
+    assert rd[0, 1, 3] > 1e-4
+    rd[0, 1, 3] = 0
+    assert rd.max() == 0
+    # special slots: each has its own GRU + MLP (different weights give different updates for equal inputs)
+    s = torch.randn(1, 1, 16).expand(1, 2, 16)
+    out = upd.special(s, s)
+    assert not torch.allclose(out[0, 0], out[0, 1])
+    # and the full update keeps background/agent updates independent of object inputs
+    zs, us = torch.randn(1, 5, 16), torch.randn(1, 5, 16)
+    us2 = us.clone()
+    us2[0, 3] += 1
+    d = (upd(zs, us2) - upd(zs, us)).abs().amax(-1)[0]
+    assert d[:3].max() == 0 and d[4] == 0 and d[3] > 0
+
+
+def test_group_gru_matches_grucell_and_masked_dense_gru():
+    torch.manual_seed(0)
+    gg = GroupGRU(groups=3, in_dim=4, hidden=4)
+    x, h = torch.randn(5, 3, 4), torch.randn(5, 3, 4)
+    out = gg(x, h)
+    for g in range(3):
+        cell = torch.nn.GRUCell(4, 4)
+        with torch.no_grad():
+            cell.weight_ih.copy_(gg.ih.weight[g]), cell.bias_ih.copy_(gg.ih.bias[g])
+            cell.weight_hh.copy_(gg.hh.weight[g]), cell.bias_hh.copy_(gg.hh.bias[g])
+        torch.testing.assert_close(out[:, g], cell(x[:, g], h[:, g]))
+    dense = MaskedDenseBlockGRU.from_group(gg)
+    torch.testing.assert_close(dense(x.flatten(1), h.flatten(1)), out.flatten(1), atol=1e-6, rtol=1e-5)
+
+
+def test_einsum_mixer_equals_broadcast():
+    w = torch.softmax(torch.randn(2, 7, 5), -1)
+    s = torch.randn(2, 5, 6)
+    torch.testing.assert_close(mix_einsum(w, s), mix_broadcast(w, s))
+
+
+def test_mask_losses_follow_eq4(scenes):
+    torch.manual_seed(0)
+    m = small_model(lambda_bg=0.3, lambda_agent=0.7)
+    b = scenes.batch(torch.tensor([0, 1]), 3, 64)
+    out = m.loss(b)
+    with torch.no_grad():
+        slots = m.encode(b["input_pixels"], b["input_extrinsics"], b["input_intrinsics"])
+        rgb, w = m.render(slots, b["target_origins"], b["target_dirs"])
+        t, seg = b["target_rgb"], b["target_seg"]
+        bg = ((w[..., :1] * rgb - (seg == 0).float()[..., None] * t) ** 2).sum(-1).mean()
+        ag = ((w[..., 1:2] * rgb - (seg == 1).float()[..., None] * t) ** 2).sum(-1).mean()
+        recon = ((rgb - t) ** 2).mean()
+    torch.testing.assert_close(out["mask_bg"], bg)
+    torch.testing.assert_close(out["mask_agent"], ag)
+    torch.testing.assert_close(out["loss"], recon + 0.3 * bg + 0.7 * ag)
+    no_seg = {k: v for k, v in b.items() if k != "target_seg"}
+    with pytest.raises(KeyError, match="target_seg"):
+        m.loss(no_seg)
+    with pytest.raises(KeyError, match="input_pixels"):
+        m.loss({k: v for k, v in b.items() if k != "input_pixels"})
+
+
+def test_checkpoint_roundtrip_and_errors(tmp_path, scenes):
+    torch.manual_seed(0)
+    m = small_model().eval()
+    m.set_layout(m.layout.with_position_blocks([2]))
+    path = tmp_path / "enc.pt"
+    m.save(path, step=7, analysis={"position_blocks": [2]})
+    m2 = load_scene_model(path).eval()
+    assert m2.layout == m.layout and m2.layout.position_blocks == (2,)
+    assert m2.checkpoint_step == 7 and m2.analysis == {"position_blocks": [2]}
+    b = scenes.batch(torch.tensor([0]), 2, 5)
+    with torch.no_grad():
+        args = (b["input_pixels"], b["input_extrinsics"], b["input_intrinsics"])
+        torch.testing.assert_close(m.encode(*args), m2.encode(*args))
+    assert build_scene_model({"checkpoint": str(path)}).config == m.config
+    # corrupt file
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="could not be loaded"):
+        load_scene_model(bad)
+    # another model's weights under this config
+    state = torch.load(path, weights_only=True)
+    state["config"] = {**state["config"], "slot_dim": 32}
+    torch.save(state, tmp_path / "mismatch.pt")
+    with pytest.raises(ValueError, match="does not match"):
+        load_scene_model(tmp_path / "mismatch.pt")
+    torch.save({"model": {}}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="not a scene-model checkpoint"):
+        load_scene_model(tmp_path / "other.pt")
+
+
+def test_bad_config_and_inputs_raise_clearly():
+    with pytest.raises(ValueError, match="allowed"):
+        build_scene_model({"num_slots": 5, "bogus": 1})
+    with pytest.raises(ValueError, match="slot_update must be one of"):
+        small_model(slot_update="nope")
+    with pytest.raises(ValueError, match="num_blocks"):
+        small_model(num_blocks=3)
+    with pytest.raises(ValueError, match="object slot"):
+        small_model(num_slots=2, num_agent_slots=1)
+    m = small_model()
+    with pytest.raises(ValueError, match=r"pixels \[B,V,H,W,3\]"):
+        m.encode(torch.rand(2, 16, 16, 3), torch.eye(4).expand(2, 4, 4), torch.eye(3).expand(2, 3, 3))
+    with pytest.raises(ValueError, match="cam_extrinsics"):
+        m.encode(torch.rand(1, 2, 16, 16, 3), torch.eye(4).expand(1, 1, 4, 4), torch.eye(3).expand(1, 2, 3, 3))
+    with pytest.raises(ValueError, match="rays"):
+        m.render(torch.randn(1, 5, 16), torch.zeros(1, 4, 3), torch.zeros(1, 5, 3))
+    with pytest.raises(ValueError):
+        SlotLayout(num_slots=3, slot_dim=16, background=(0,), agent=(0,))

@@ -1,0 +1,122 @@
+"""blockrl-pretrain: runs, overfits, resumes exactly, stops on non-finite losses, DDP ranks stay identical."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+import blockrl
+from blockrl.encoders import load_scene_model
+from blockrl.encoders.scene_model import SceneModel
+from blockrl.encoders.synthetic import SyntheticScenes
+from blockrl.train import pretrain
+from blockrl.utils.io import load_checkpoint
+
+CONF = str(Path(blockrl.__file__).parent / "conf")
+FAST = ["data=synthetic", "wandb=false", "progress=false", "threads=1", "amp=none", "synthetic.num_train=4",
+        "synthetic.num_test=2", "synthetic.num_views=4", "synthetic.size=16", "batch_size=2", "rays_per_scene=64",
+        "eval_scenes=2", "log_every=1"]
+
+
+def cfg_for(out, *overrides):
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        return compose("pretrain", overrides=[f"out={out}", *FAST, *overrides])
+
+
+def test_run_writes_checkpoint_metrics_and_log(tmp_path):
+    metrics = pretrain.run(cfg_for(tmp_path, "steps=4", "ckpt_every=2", "eval_every=2", "encoder=osrt"))
+    on_disk = json.loads((tmp_path / "metrics.json").read_text())
+    assert on_disk["status"] == "finished" and on_disk["step"] == 4 and on_disk["encoder"] == "osrt"
+    for k in ("train_loss", "train_psnr", "eval_psnr", "eval_fg_ari", "steps_per_s"):
+        assert k in on_disk and on_disk[k] == on_disk[k]  # present and not nan
+    assert metrics["layout"]["num_blocks"] is None
+    model = load_scene_model(tmp_path / "checkpoint.pt")
+    assert isinstance(model, SceneModel) and model.checkpoint_step == 4
+    rows = (tmp_path / "pretrain.csv").read_text().strip().splitlines()
+    assert len(rows) >= 5 and "eval_psnr" in rows[0]
+
+
+def test_resume_is_exact(tmp_path):
+    common = ["steps=6", "ckpt_every=3", "eval_every=0", "encoder=blockslot"]
+    pretrain.run(cfg_for(tmp_path / "full", *common))
+    pretrain.run(cfg_for(tmp_path / "split", *common, "stop_at=3"))
+    assert load_checkpoint(tmp_path / "split" / "checkpoint.pt")["step"] == 3
+    pretrain.run(cfg_for(tmp_path / "split", *common, "resume=true"))
+    a = load_checkpoint(tmp_path / "full" / "checkpoint.pt")
+    b = load_checkpoint(tmp_path / "split" / "checkpoint.pt")
+    assert a["step"] == b["step"] == 6
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+    assert a["scheduler"]["last_epoch"] == b["scheduler"]["last_epoch"]
+
+
+def test_resume_refuses_another_config(tmp_path):
+    pretrain.run(cfg_for(tmp_path, "steps=1", "eval_every=0"))
+    with pytest.raises(ValueError, match="another encoder config"):
+        pretrain.run(cfg_for(tmp_path, "steps=2", "resume=true", "encoder.slot_iters=1"))
+
+
+def test_nonfinite_loss_stops_and_keeps_last_good_checkpoint(tmp_path, monkeypatch):
+    real = SceneModel.loss
+    calls = {"n": 0}
+
+    def flaky(self, batch):
+        out = real(self, batch)
+        calls["n"] += 1
+        if calls["n"] == 5:  # the 5th step (index 4) blows up
+            out["loss"] = out["loss"] * float("nan")
+        return out
+
+    monkeypatch.setattr(SceneModel, "loss", flaky)
+    with pytest.raises(pretrain.NonFiniteLossError, match="non-finite loss.*step 4"):
+        pretrain.run(cfg_for(tmp_path, "steps=8", "ckpt_every=2", "eval_every=0"))
+    state = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert state["step"] == 4
+    assert all(torch.isfinite(v).all() for v in state["model"].values() if v.is_floating_point())
+    assert json.loads((tmp_path / "metrics.json").read_text())["status"] == "stopped_nonfinite"
+
+
+def test_bad_options_raise(tmp_path):
+    with pytest.raises(ValueError, match="optim.name"):
+        pretrain.run(cfg_for(tmp_path, "steps=1", "optim.name=sgd"))
+    with pytest.raises(ValueError, match="amp"):
+        pretrain.run(cfg_for(tmp_path, "steps=1", "amp=fp8"))
+    with pytest.raises(ValueError, match="slot_update"):
+        pretrain.run(cfg_for(tmp_path, "steps=1", "encoder.slot_update=bogus"))
+
+
+def test_tiny_model_overfits_two_scenes(tmp_path):
+    """Within well under a minute on one CPU thread the PSNR on the training scenes rises far above chance
+    (predicting each scene's mean colour)."""
+    over = ["synthetic.num_train=2", "synthetic.size=24", "steps=250", "optim.lr=3e-3", "optim.warmup_steps=10",
+            "eval_every=0", "ckpt_every=0", "rays_per_scene=512"]
+    metrics = pretrain.run(cfg_for(tmp_path, *over))
+    data = SyntheticScenes(num_scenes=2, num_views=4, size=24, num_objects=2, seed=0)
+    px = data.pixels.flatten(1, 3)
+    chance_mse = ((px - px.mean(1, keepdim=True)) ** 2).mean()
+    chance_psnr = float(-10 * torch.log10(chance_mse))
+    assert metrics["train_psnr"] > chance_psnr + 4.0, (metrics["train_psnr"], chance_psnr)
+
+
+@pytest.mark.slow
+def test_ddp_two_ranks_gloo_keep_identical_weights(tmp_path):
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
+           "-m", "blockrl.train.pretrain", f"out={tmp_path}", *FAST, "steps=4", "eval_every=0", "device=cpu"]
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["world_size"] == 2 and len(metrics["weights_digest_per_rank"]) == 2
+    assert metrics["ranks_identical"], metrics["weights_digest_per_rank"]
+    # the ranks saw different scenes, and training moved the weights away from the (shared) init
+    d = pretrain.StepData(cfg_for(tmp_path, "steps=4"), 0, 2), pretrain.StepData(cfg_for(tmp_path, "steps=4"), 1, 2)
+    assert not torch.equal(d[0].scene_indices(0), d[1].scene_indices(0))
+    torch.manual_seed(0)
+    init = pretrain.build_scene_model(cfg_for(tmp_path).encoder)
+    assert pretrain.weights_digest(init) != metrics["weights_digest_per_rank"][0]
