@@ -1,0 +1,240 @@
+"""FrankaPushEnv: the DESIGN.md keys, TorchRL spec checks, determinism, errors, state-only mode, reward/success."""
+import functools
+
+import numpy as np
+import pytest
+import torch
+from torchrl.envs import ParallelEnv, SerialEnv
+from torchrl.envs.utils import check_env_specs
+
+import blockrl  # noqa: F401  (sets MUJOCO_GL, import order)
+from blockrl.envs import FrankaPushEnv
+from blockrl.envs.env import default_horizon, push_reward, push_success
+
+S = 24  # tiny images keep the tests fast
+
+
+def make(**kw):
+    kw.setdefault("image_size", S)
+    return FrankaPushEnv(**kw)
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = make()
+    yield e
+    e.close()
+
+
+def test_keys_shapes_dtypes(env):
+    td = env.reset()
+    V, K = 3, 2
+    expected = {
+        "pixels": ((V, S, S, 3), torch.uint8),
+        "goal_pixels": ((V, S, S, 3), torch.uint8),
+        "cam_extrinsics": ((V, 4, 4), torch.float32),
+        "cam_intrinsics": ((V, 3, 3), torch.float32),
+        "segmentation": ((V, S, S), torch.uint8),
+        "achieved_goal": ((K, 2), torch.float32),
+        "desired_goal": ((K, 2), torch.float32),
+        "object_pos": ((K, 3), torch.float32),
+        "object_factors": ((K, 3), torch.int64),
+        "ee_pos": ((3,), torch.float32),
+        "is_success": ((1,), torch.bool),
+        "off_table": ((1,), torch.bool),
+        "done": ((1,), torch.bool),
+        "terminated": ((1,), torch.bool),
+        "truncated": ((1,), torch.bool),
+    }
+    for key, (shape, dtype) in expected.items():
+        assert td[key].shape == shape and td[key].dtype == dtype, key
+    td["action"] = torch.tensor([0.5, 0.0, 0.0])
+    nxt = env.step(td)["next"]
+    for key, (shape, dtype) in expected.items():
+        assert nxt[key].shape == shape and nxt[key].dtype == dtype, key
+    assert nxt["reward"].shape == (1,) and nxt["reward"].dtype == torch.float32
+    assert env.action_spec.shape == (3,)
+    assert (env.action_spec.space.low == -1).all() and (env.action_spec.space.high == 1).all()
+    np.testing.assert_array_equal(nxt["goal_pixels"], td["goal_pixels"])
+    # the goal image differs from the start (objects elsewhere, robot parked)
+    assert (td["goal_pixels"] != td["pixels"]).any()
+    assert env.horizon == 50 and default_horizon(1) == 30 and default_horizon(3) == 100
+
+
+def test_check_env_specs_env_and_serial(env):
+    check_env_specs(env)
+    serial = SerialEnv(2, functools.partial(FrankaPushEnv, image_size=16, num_objects=1))
+    check_env_specs(serial)
+    r = serial.rollout(3)
+    assert r["next", "pixels"].shape == (2, 3, 3, 16, 16, 3)
+    serial.close()
+
+
+@pytest.mark.slow
+def test_check_env_specs_parallel():
+    penv = ParallelEnv(2, functools.partial(FrankaPushEnv, image_size=16, num_objects=1))
+    check_env_specs(penv)
+    penv.close()
+
+
+@pytest.mark.slow
+def test_parallel_state_only():
+    penv = ParallelEnv(2, functools.partial(FrankaPushEnv, render=False, num_objects=1))
+    check_env_specs(penv)
+    r = penv.rollout(4)
+    assert r["next", "object_pos"].shape == (2, 4, 1, 3)
+    penv.close()
+
+
+def _rollout(e, actions):
+    td = e.reset()
+    out = [td.clone()]
+    for a in actions:
+        td["action"] = a
+        td = e.step(td)
+        out.append(td["next"].clone())
+        td = e.step_mdp(td) if hasattr(e, "step_mdp") else td["next"]
+    return out
+
+
+def test_same_seed_same_pixels_and_positions():
+    actions = [torch.tensor(a) for a in np.random.default_rng(0).uniform(-1, 1, size=(4, 3)).astype(np.float32)]
+    a, b = make(seed=7), make(seed=7)
+    ra, rb = _rollout(a, actions), _rollout(b, actions)
+    for x, y in zip(ra, rb):
+        for key in ("pixels", "goal_pixels", "segmentation", "object_pos", "ee_pos", "desired_goal"):
+            torch.testing.assert_close(x[key], y[key], rtol=0, atol=0)
+    c = make(seed=8)
+    assert not torch.equal(c.reset()["desired_goal"], ra[0]["desired_goal"])
+    # re-seeding a used env reproduces a fresh one
+    a.set_seed(7)
+    again = _rollout(a, actions)
+    for x, y in zip(ra, again):
+        torch.testing.assert_close(x["pixels"], y["pixels"], rtol=0, atol=0)
+        torch.testing.assert_close(x["object_pos"], y["object_pos"], rtol=0, atol=0)
+    for e in (a, b, c):
+        e.close()
+
+
+@pytest.mark.parametrize(
+    "action, match",
+    [
+        (torch.tensor([float("nan"), 0.0, 0.0]), "finite"),
+        (torch.tensor([0.0, float("inf"), 0.0]), "finite"),
+        (torch.zeros(2), "shape"),
+        (torch.zeros(1, 3), "shape"),
+    ],
+)
+def test_bad_actions_raise(env, action, match):
+    td = env.reset()
+    td["action"] = action
+    with pytest.raises(ValueError, match=match):
+        env._step(td)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(split="heldout"), "split"),
+        (dict(cameras=("front", "top")), "camera"),
+        (dict(cameras="random:x"), "random:N"),
+        (dict(shapes=("cube", "pyramid")), "shape"),
+        (dict(num_objects=7), "num_objects"),
+    ],
+)
+def test_bad_names_raise_with_allowed_values(kwargs, match):
+    with pytest.raises(ValueError, match=match) as err:
+        make(render=False, **kwargs)
+    if match in ("split", "camera", "shape"):
+        assert "allowed values" in str(err.value)
+
+
+def test_state_only_env_has_no_pixels_and_no_gl():
+    e = make(render=False, num_objects=3)
+    check_env_specs(e)
+    r = e.rollout(5)
+    keys = set(r.keys(True, True))
+    for k in ("pixels", "goal_pixels", "segmentation", "cam_extrinsics"):
+        assert k not in keys and ("next", k) not in keys
+    assert r["next", "object_pos"].shape == (5, 3, 3)
+    assert not e.scene.has_gl_context
+    assert e.scene.physics._contexts is None  # dm_control never created a GL context
+    e.close()
+
+
+def test_reward_and_success_values():
+    e = make(render=False, num_objects=2)
+    td = e.reset()
+    td["action"] = torch.zeros(3)
+    nxt = e.step(td)["next"]
+    ag, dg = nxt["achieved_goal"], nxt["desired_goal"]
+    expected = -(ag - dg).norm(dim=-1).mean()
+    assert nxt["reward"].item() == pytest.approx(expected.item(), abs=1e-6)
+    torch.testing.assert_close(push_reward(ag, dg), nxt["reward"])
+    assert nxt["is_success"].item() == push_success(ag, dg).item()
+    # put the objects on their goals: reward ~ 0 and success
+    e.scene.set_object_poses(dg.numpy().astype(np.float64))
+    nxt = e.step(td)["next"]
+    assert nxt["is_success"].item() and nxt["reward"].item() > -0.01
+    assert not nxt["done"].item()  # no termination on success by default
+    # one object 3 cm off its goal: still success (R = 0.04); 5 cm: not
+    goal = dg.numpy().astype(np.float64)
+    e.scene.set_object_poses(goal + np.array([[0.03, 0.0], [0.0, 0.0]]))
+    assert e.step(td)["next", "is_success"].item()
+    e.scene.set_object_poses(goal + np.array([[0.05, 0.0], [0.0, 0.0]]))
+    assert not e.step(td)["next", "is_success"].item()
+    e.close()
+
+
+def test_success_terminates_when_asked():
+    e = make(render=False, num_objects=1, terminate_on_success=True)
+    td = e.reset()
+    e.scene.set_object_poses(td["desired_goal"].numpy().astype(np.float64))
+    td["action"] = torch.zeros(3)
+    nxt = e.step(td)["next"]
+    assert nxt["terminated"].item() and nxt["done"].item() and not nxt["truncated"].item()
+    e.close()
+
+
+def test_object_off_the_table_truncates_with_flag():
+    e = make(render=False, num_objects=2)
+    td = e.reset()
+    td["action"] = torch.zeros(3)
+    assert not e.step(td)["next", "off_table"].item()
+    e.scene.set_object_poses(np.array([[0.0, 0.0, -0.3], [0.1, 0.1, 0.0175]]))
+    nxt = e.step(td)["next"]
+    assert nxt["off_table"].item() and nxt["truncated"].item() and nxt["done"].item()
+    assert not nxt["terminated"].item()
+    e.close()
+
+
+def test_actions_move_the_end_effector_by_the_scale():
+    e = make(render=False, num_objects=1)
+    td = e.reset()
+    ee0 = td["ee_pos"].clone()
+    td["action"] = torch.tensor([1.0, 0.0, 0.0])
+    ee1 = e.step(td)["next", "ee_pos"]
+    assert (ee1[0] - ee0[0]).item() == pytest.approx(0.125, abs=0.01)
+    assert abs((ee1[1] - ee0[1]).item()) < 0.01
+    e.close()
+
+
+def test_random_cameras_change_per_episode():
+    e = make(cameras="random:2", num_objects=1)
+    a = e.reset()
+    b = e.reset()
+    assert a["pixels"].shape == (2, S, S, 3)
+    assert not torch.equal(a["cam_extrinsics"], b["cam_extrinsics"])
+    torch.testing.assert_close(a["cam_intrinsics"], b["cam_intrinsics"])
+    e.close()
+
+
+def test_splits_spawn_their_own_factors():
+    from blockrl.envs.attributes import COLOR_NAMES, SHAPES, UNSEEN_COLORS
+
+    e = make(render=False, split="ood", num_objects=3)
+    for _ in range(5):
+        f = e.reset()["object_factors"]
+        assert all(COLOR_NAMES[c] in UNSEEN_COLORS for c in f[:, 2].tolist())
+        assert all(SHAPES[s] in ("cube", "cylinder", "cone") for s in f[:, 0].tolist())
+    e.close()
