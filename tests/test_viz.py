@@ -103,3 +103,21 @@ def test_analysis_figures(tmp_path):
     assert Image.open(out).size[0] > 100
     with pytest.raises(ValueError, match="does not match"):
         analysis.importance_heatmap(rng.random((3, 4)), ["a"], ["b"], tmp_path / "bad.png")
+
+
+def test_save_video_mp4_and_gif(tmp_path):
+    import imageio.v3 as iio
+
+    from blockrl.viz.video import save_video, tile_views
+
+    frames = [np.full((15, 20, 3), i * 20, np.uint8) for i in range(6)]
+    gif = save_video(tmp_path / "r.gif", frames, fps=5)
+    assert iio.imread(gif).shape[0] == 6
+    mp4 = save_video(tmp_path / "r.mp4", [f / 255.0 for f in frames], fps=5)
+    assert Path(mp4).stat().st_size > 0
+    assert iio.imread(mp4).shape[1:3] == (16, 20)  # padded to even height
+    with pytest.raises(ValueError, match="must end in"):
+        save_video(tmp_path / "r.avi", frames)
+    with pytest.raises(ValueError, match="same size"):
+        save_video(tmp_path / "r.gif", [frames[0], np.zeros((3, 3, 3), np.uint8)])
+    assert tile_views(frames[:3], ["front", "left", "right"]).shape[1] > 3 * 20

@@ -32,6 +32,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from blockrl.metrics import (
+    DCIResult,
     compute_dci,
     fg_ari,
     find_position_blocks,
@@ -167,7 +168,7 @@ def collect(model, ds, scenes: list[int], batch_size: int, candidates: list[int]
     return out
 
 
-def run_dci(col: Collected, num_blocks: int, dcfg) -> dict | None:
+def run_dci(col: Collected, num_blocks: int, dcfg) -> DCIResult | None:
     """DCI of the matched slots; ``None`` (with the reason in the metrics) when there are too few objects."""
     if len(col.codes) < 8:
         return None
