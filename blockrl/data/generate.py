@@ -130,7 +130,7 @@ def generate_dataset(
     total = sum(counts.values())
     done_before = total - sum(1 for p in PARTS for _ in range(writer.committed(p), counts[p]))
     start = time.perf_counter()
-    pool = None
+    pool, first = None, None
     try:
         if workers > 1 and len(tasks) > 1:
             pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(cfg, int(seed)))
@@ -142,6 +142,8 @@ def generate_dataset(
         buffer: list[dict] = []
         buffer_part, buffer_start = None, 0
         for (part, index), scene in zip(tasks, results):
+            if first is None:
+                first = time.perf_counter() - start  # worker start-up + the first scene
             _check_scene(scene, keys, part, index)
             if buffer and (part != buffer_part or len(buffer) >= chunk_size):
                 writer.write(buffer_part, buffer_start, buffer)
@@ -173,6 +175,9 @@ def generate_dataset(
         "generated_this_run": len(tasks),
         "seconds": seconds,
         "scenes_per_s": len(tasks) / seconds if tasks and seconds > 0 else None,
+        "first_scene_seconds": first,
+        # throughput once running (excludes worker start-up): what long runs see
+        "steady_scenes_per_s": (len(tasks) - 1) / (seconds - first) if first is not None and len(tasks) > 1 and seconds > first else None,
         "workers": workers,
         "bytes_per_scene": bytes_per_scene,
         "fingerprint": writer.manifest["fingerprint"],
