@@ -1,0 +1,51 @@
+# blockrl-train: TD3 + HER on frozen slots (paper Sec. 4.2, App. A.3, Table 6; ECRL's setup).
+#   blockrl-train encoder=state policy=bt env.num_objects=1 scale=tiny frames=100000 out=runs/rl-state
+#   blockrl-train encoder=blockslot encoder.checkpoint=runs/enc/checkpoint.pt policy=bt out=runs/rl
+defaults:
+  - common
+  - scale: tiny
+  - env: franka_push
+  - encoder: state
+  - policy: bt
+  - _self_
+
+frames: ${scale.rl.frames}   # env steps to train for (a list: per object count 1/2/3)
+resume: false                # continue out/checkpoint.pt exactly
+progress: true
+threads: null                # torch intra-op threads (null: torch default)
+
+rl:
+  # --- sizes (scale=...) ---
+  num_envs: ${scale.rl.num_envs}           # parallel envs = episodes per training loop (Table 6: 16)
+  batch_size: ${scale.rl.batch_size}       # Table 6: 512
+  buffer_size: ${scale.rl.buffer_size}     # transitions (ECRL: 100k/100k/200k)
+  warmup_episodes: ${scale.rl.warmup_episodes}  # uniform random actions before learning (ECRL: 64)
+  eval_every: ${scale.rl.eval_every}       # env steps between evaluations (0: only at the end)
+  eval_episodes: ${scale.rl.eval_episodes}
+  eval_envs: ${scale.rl.eval_envs}
+  checkpoint_every: ${scale.rl.checkpoint_every}
+  # --- algorithm (paper Table 6 / ECRL) ---
+  parallel: false              # ParallelEnv instead of SerialEnv (no gain on 2 CPU cores, NOTES.md)
+  horizon: null                # null: ECRL 30/50/100 steps for 1/2/3 objects
+  eval_horizon: null           # null: the training horizon
+  lr: 5.0e-4
+  gamma: 0.98
+  tau: 0.05
+  action_noise: 0.2            # Gaussian exploration noise sigma
+  epsilon: 0.3                 # epsilon-greedy: probability of a uniform random action
+  decay:                       # ECRL: both decay linearly to final_fraction between these epochs
+    final_fraction: 0.5
+    epoch_episodes: ${scale.rl.epoch_episodes}
+    start_epochs: null         # null: 10 * num_objects
+    end_epochs: null           # null: 10 * (num_objects + 1)
+  her_ratio: 0.3               # fraction of relabelled goals per batch
+  her_goal_source: null        # null: "encoder" for encoder=state, "future_slots" (the future step's slots) for images
+  utd_ratio: 0.5               # gradient steps per env transition
+  policy_delay: 2
+  target_noise: 0.2
+  target_noise_clip: 0.5
+  action_l2: 1.0               # actor loss += action_l2 * mean(action^2)
+  target_value_range: [-100.0, 0.0]  # clamp of TD targets (null: none)
+  loss_function: l2
+  success_radius: 0.04         # metres (ECRL dist_threshold)
+  views: null                  # image encoders: view indices fed to the encoder (null: all env cameras)

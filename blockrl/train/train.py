@@ -1,0 +1,501 @@
+"""``blockrl-train``: goal-conditioned TD3 + HER on the frozen encoder's slots (paper Sec. 4.2, App. A.3).
+
+    blockrl-train encoder=state policy=bt env.num_objects=1 scale=tiny frames=100000 out=runs/rl-state
+    blockrl-train encoder=blockslot encoder.checkpoint=runs/enc/checkpoint.pt policy=bt out=runs/rl
+
+Pieces (all TorchRL): envs batched with ``SerialEnv``/``ParallelEnv``, a ``StepCounter`` horizon (ECRL: 30/50/100
+steps for 1/2/3 objects), the frozen encoder as :class:`~blockrl.encoders.transform.EncoderTransform`, a
+``Collector`` gathering ``num_envs`` whole episodes per iteration (paper Table 6: 16), the HER buffer of
+:mod:`blockrl.replay.her`, :class:`TD3HERLoss` (``TD3Loss`` plus ECRL's actor action penalty and target-Q
+clamp), ``SoftUpdate``; exploration is Gaussian action noise plus epsilon-greedy uniform actions, both decayed
+linearly to half between two episode counts as in ECRL.
+
+Resume is exact (``resume=true``): the envs are re-seeded at the start of every collection iteration (each
+iteration collects whole episodes), and checkpoints hold networks, targets, optimisers, replay, RNG states and
+counters. ``out/checkpoint.pt`` (+ ``out/replay.pt``) are written atomically; a non-finite loss stops the run
+with a message and leaves the last good checkpoint untouched.
+"""
+from __future__ import annotations
+
+import functools
+import math
+import random
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import ParallelEnv, SerialEnv, StepCounter, TransformedEnv
+from torchrl.objectives import SoftUpdate, TD3Loss, ValueEstimators
+
+from blockrl.encoders.transform import EncoderTransform, encoder_kind
+from blockrl.replay.her import DEFAULT_KEYS, HERReplayBuffer
+
+ECRL_HORIZON = {1: 30, 2: 50, 3: 100}
+
+
+# ---------------------------------------------------------------------------------------------- config helpers
+def per_objects(value, num_objects: int, name: str):
+    """Config values may be one number or a list indexed by object count (ECRL's per-K settings)."""
+    if isinstance(value, (list, tuple)) or (hasattr(value, "__len__") and not isinstance(value, str)):
+        value = list(value)
+        if not 1 <= num_objects <= len(value):
+            raise ValueError(f"{name}={value} has no entry for {num_objects} objects")
+        return value[num_objects - 1]
+    return value
+
+
+def horizon_for(rl_cfg, num_objects: int) -> int:
+    h = rl_cfg.get("horizon")
+    if h is None:
+        if num_objects not in ECRL_HORIZON:
+            raise ValueError(f"no ECRL horizon for {num_objects} objects; set rl.horizon=T")
+        return ECRL_HORIZON[num_objects]
+    return int(per_objects(h, num_objects, "rl.horizon"))
+
+
+def to_container(cfg) -> dict:
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_container(cfg, resolve=True) if not isinstance(cfg, dict) else cfg
+
+
+# ---------------------------------------------------------------------------------------------- building blocks
+def build_encoder(enc_cfg: dict):
+    """The frozen encoder: ``encoder.checkpoint=PATH`` loads a SceneModel; otherwise the config is instantiated
+    (``encoder=state``)."""
+    enc_cfg = dict(enc_cfg)
+    ckpt = enc_cfg.get("checkpoint")
+    if ckpt:
+        from blockrl.encoders.scene_model import load_scene_model
+
+        return load_scene_model(ckpt)
+    if "_target_" not in enc_cfg:
+        raise ValueError("encoder config needs _target_ (encoder=state) or encoder.checkpoint=PATH")
+    if "StateEncoder" not in str(enc_cfg["_target_"]):
+        raise ValueError(f"encoder={enc_cfg['_target_']} is an image encoder: pass encoder.checkpoint=PATH of a "
+                         "pretrained scene model (blockrl-pretrain), or use encoder=state")
+    from hydra.utils import instantiate
+
+    return instantiate({k: v for k, v in enc_cfg.items() if k != "checkpoint"})
+
+
+def _make_one_env(env_cfg: dict, horizon: int, seed: int, overrides: dict) -> TransformedEnv:
+    from hydra.utils import instantiate
+
+    cfg = {**env_cfg, **overrides, "seed": seed}
+    return TransformedEnv(instantiate(cfg), StepCounter(max_steps=horizon))
+
+
+def make_env(env_cfg: dict, encoder, *, num_envs: int, horizon: int, seed: int, parallel: bool = False,
+             views=None, drop_images: bool = True, **env_overrides) -> TransformedEnv:
+    """``TransformedEnv(SerialEnv|ParallelEnv(n, FrankaPushEnv + StepCounter), EncoderTransform)``.
+
+    The encoder runs once on the batch in the main process (so it is never pickled); ``env_overrides`` (split,
+    cameras, render, ...) go to every sub-env. State encoders get ``render=False`` unless told otherwise.
+    """
+    env_cfg = dict(env_cfg)
+    if encoder_kind(encoder) == "state":
+        env_overrides.setdefault("render", False)
+    fns = [functools.partial(_make_one_env, env_cfg, horizon, seed + i, env_overrides) for i in range(num_envs)]
+    batched = (ParallelEnv if parallel and num_envs > 1 else SerialEnv)(num_envs, fns)
+    drop = ("pixels", "goal_pixels", "segmentation") if drop_images else ()
+    env = TransformedEnv(batched, EncoderTransform(encoder, views=views, drop_keys=drop))
+    env.set_seed(seed)
+    return env
+
+
+class ExplorationPolicy(TensorDictModuleBase):
+    """Actor + Gaussian action noise (``sigma``) + epsilon-greedy uniform actions; ``random=True`` in warm-up."""
+
+    def __init__(self, actor, action_dim: int = 3, sigma: float = 0.2, epsilon: float = 0.3) -> None:
+        super().__init__()
+        self.actor = actor
+        self.in_keys = list(actor.in_keys)
+        self.out_keys = ["action"]
+        self.action_dim = action_dim
+        self.sigma, self.epsilon, self.random = float(sigma), float(epsilon), False
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        shape = (*td.batch_size, self.action_dim)
+        uniform = torch.rand(shape) * 2 - 1
+        if self.random:
+            action = uniform
+        else:
+            with torch.no_grad():
+                action = self.actor(td.select(*self.in_keys).clone(False)).get("action")
+            action = (action + self.sigma * torch.randn_like(action)).clamp(-1, 1)
+            pick = torch.rand(td.batch_size) < self.epsilon
+            action = torch.where(pick[..., None], uniform.to(action), action)
+        td.set("action", action)
+        return td
+
+
+class _ClampedEstimator(torch.nn.Module):
+    """Wraps a TorchRL value estimator so that its targets are clamped (ECRL: to the return range [-100, 0])."""
+
+    def __init__(self, estimator, low: float, high: float) -> None:
+        super().__init__()
+        self.estimator, self.low, self.high = estimator, float(low), float(high)
+
+    def value_estimate(self, tensordict, *args, **kwargs):
+        return self.estimator.value_estimate(tensordict, *args, **kwargs).clamp(self.low, self.high)
+
+    def __getattr__(self, name):
+        try:
+            return super().__getattr__(name)
+        except AttributeError:
+            return getattr(super().__getattr__("estimator"), name)
+
+
+class TD3HERLoss(TD3Loss):
+    """``TD3Loss`` plus ECRL's two changes: ``action_l2 * mean(action^2)`` in the actor loss and target Q values
+    clamped to ``target_value_range``. ``make_value_estimator`` must be called (TD(0) with the run's gamma)."""
+
+    def __init__(self, *args, action_l2: float = 1.0, target_value_range=(-100.0, 0.0), **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.action_l2 = float(action_l2)
+        self.target_value_range = tuple(float(v) for v in target_value_range) if target_value_range else None
+
+    def make_value_estimator(self, value_type=None, **hyperparams):
+        super().make_value_estimator(value_type, **hyperparams)
+        if self.target_value_range is not None:
+            self._value_estimator = _ClampedEstimator(self._value_estimator, *self.target_value_range)
+        return self
+
+    def actor_loss(self, tensordict) -> tuple[torch.Tensor, dict]:
+        td = tensordict.select(*self.actor_network.in_keys, strict=False)
+        with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
+            td = self.actor_network(td)
+        action = td.get(self.tensor_keys.action)
+        q_td = td.select(*self.qvalue_network.in_keys, strict=False).expand(self.num_qvalue_nets, *td.batch_size)
+        q = self._vmap_qvalue_network00(q_td, self._cached_detach_qvalue_network_params)
+        q = q.get(self.tensor_keys.state_action_value).squeeze(-1)
+        penalty = action.pow(2).mean(-1)
+        loss = self._reduce_loss(-q[0] + self.action_l2 * penalty, tensordict=tensordict, weights=None)
+        return loss, {"state_action_value_actor": q.detach(), "action_penalty": penalty.mean().detach()}
+
+
+def linear_decay(init: float, episodes: int, start: int, end: int, final_fraction: float) -> float:
+    """ECRL schedule: ``init`` until ``start`` episodes, then linearly to ``final_fraction * init`` at ``end``."""
+    if episodes <= start or end <= start:
+        return init if episodes <= start else init * final_fraction
+    frac = min(1.0, (episodes - start) / (end - start))
+    return init * (1.0 - (1.0 - final_fraction) * frac)
+
+
+# ---------------------------------------------------------------------------------------------- evaluation
+@torch.no_grad()
+def evaluate(env, actor, episodes: int, horizon: int, radius: float, seed: int) -> tuple[dict, TensorDictBase]:
+    """Deterministic actor on ``episodes`` goals (in batches of the env's size); returns the five metrics
+    (paper Eq. 12-16, :func:`blockrl.metrics.rl.episode_metrics`) and the stacked rollouts."""
+    from blockrl.metrics.rl import episode_metrics
+
+    n = env.batch_size[0]
+    rolls = []
+    for i in range(math.ceil(episodes / n)):
+        env.set_seed(seed + 7919 * i)
+        rolls.append(env.rollout(horizon, actor, break_when_any_done=False, auto_reset=True))
+    td = torch.cat(rolls, 0)[:episodes]
+    nxt = td.get("next")
+    metrics = episode_metrics(nxt["achieved_goal"][:, -1], nxt["desired_goal"][:, -1],
+                              nxt["reward"][..., 0], radius)
+    return metrics, td
+
+
+# ---------------------------------------------------------------------------------------------- the trainer
+class Trainer:
+    """Everything one RL run holds; :meth:`run` trains to ``frames`` env steps, resuming from ``out`` if asked."""
+
+    def __init__(self, cfg: dict, out: str | Path, encoder=None, policy_factory=None, logger=None) -> None:
+        self.cfg = cfg
+        self.out = Path(out)
+        rl = cfg["rl"]
+        self.rl = rl
+        self.seed = int(cfg.get("seed", 0))
+        torch.manual_seed(self.seed)
+        np.random.seed(self.seed)
+        random.seed(self.seed)
+        self.encoder = encoder if encoder is not None else build_encoder(cfg["encoder"])
+        self.layout = self.encoder.layout
+        env_cfg = dict(cfg["env"])
+        self.num_objects = int(env_cfg.get("num_objects", 1))
+        self.T = horizon_for(rl, self.num_objects)
+        self.num_envs = int(rl["num_envs"])
+        self.frames = int(per_objects(cfg["frames"], self.num_objects, "frames"))
+        self.radius = float(rl.get("success_radius", 0.04))
+        self.views = rl.get("views")
+        self.env_cfg = env_cfg
+        self.env = make_env(env_cfg, self.encoder, num_envs=self.num_envs, horizon=self.T, seed=self.seed,
+                            parallel=bool(rl.get("parallel", False)), views=self.views, split="train")
+        self.eval_T = int(rl.get("eval_horizon") or self.T)
+        self.eval_env = None
+
+        if policy_factory is None:
+            from blockrl.policies import get_policy
+
+            policy_factory = get_policy(cfg["policy"])
+        self.policy_factory = policy_factory
+        self.actor = policy_factory.make_actor(self.layout)
+        critic = policy_factory.make_critic(self.layout)
+        td0 = self.env.fake_tensordict()[0]
+        self.actor(td0.select(*self.actor.in_keys).unsqueeze(0))  # materialise lazy modules, check keys
+        self.loss = TD3HERLoss(
+            self.actor, critic, action_spec=self.env.action_spec_unbatched, num_qvalue_nets=2,
+            policy_noise=float(rl["target_noise"]), noise_clip=float(rl["target_noise_clip"]),
+            loss_function=rl.get("loss_function", "l2"), deactivate_vmap=bool(policy_factory.deactivate_vmap),
+            action_l2=float(rl["action_l2"]), target_value_range=rl.get("target_value_range"),
+        )
+        self.loss.make_value_estimator(ValueEstimators.TD0, gamma=float(rl["gamma"]))
+        self.target_updater = SoftUpdate(self.loss, tau=float(rl["tau"]))
+        self.actor_optim = torch.optim.Adam(self.loss.actor_network_params.flatten_keys().values(), lr=float(rl["lr"]))
+        self.critic_optim = torch.optim.Adam(self.loss.qvalue_network_params.flatten_keys().values(), lr=float(rl["lr"]))
+
+        goal_fn, keys = None, list(DEFAULT_KEYS)
+        goal_source = rl.get("her_goal_source") or ("encoder" if encoder_kind(self.encoder) == "state" else "future_slots")
+        if goal_source == "encoder":
+            keys += ["object_pos", "object_factors"]
+            enc = self.encoder
+            goal_fn = lambda s: enc.encode_goal(s["desired_goal"], s["object_factors"], s["object_pos"])  # noqa: E731
+        buffer_size = int(per_objects(rl["buffer_size"], self.num_objects, "rl.buffer_size"))
+        self.buffer = HERReplayBuffer(max(buffer_size, self.T), self.T, her_ratio=float(rl["her_ratio"]),
+                                      success_radius=self.radius, goal_source=goal_source, goal_fn=goal_fn,
+                                      keys=keys, seed=self.seed)
+        self.explore = ExplorationPolicy(self.actor, action_dim=int(self.env.action_spec_unbatched.shape[-1]),
+                                         sigma=float(rl["action_noise"]), epsilon=float(rl["epsilon"]))
+        dec = rl.get("decay", {}) or {}
+        k = self.num_objects
+        epoch = int(dec.get("epoch_episodes", 800))
+        self.decay = (float(dec.get("final_fraction", 0.5)),
+                      int(dec.get("start_epochs") if dec.get("start_epochs") is not None else 10 * k) * epoch,
+                      int(dec.get("end_epochs") if dec.get("end_epochs") is not None else 10 * (k + 1)) * epoch)
+        self.state = {"frames": 0, "episodes": 0, "updates": 0, "iteration": 0, "best_success": -1.0,
+                      "last_eval": None, "elapsed_s": 0.0}
+        self.logger = logger
+
+    # -------------------------------------------------------------- checkpoints
+    def state_dict(self) -> dict:
+        return {
+            "loss": self.loss.state_dict(), "actor_optim": self.actor_optim.state_dict(),
+            "critic_optim": self.critic_optim.state_dict(), "state": dict(self.state), "rng": {
+                "torch": torch.get_rng_state()},
+            "config": self.cfg, "layout": self.layout.to_dict(),
+            "policy": getattr(self.policy_factory, "name", type(self.policy_factory).__name__),
+        }
+
+    def save(self) -> None:
+        """Write ``replay-<frames>.pt`` then ``checkpoint.pt`` naming it (both atomic), then drop older replays:
+        whatever moment a crash hits, ``checkpoint.pt`` and the replay it names form a consistent pair."""
+        from blockrl.utils.io import save_checkpoint
+
+        name = f"replay-{self.state['frames']:012d}.pt"
+        save_checkpoint(self.out / name, {"buffer": self.buffer.state_dict(), "frames": self.state["frames"]})
+        state = self.state_dict()
+        state["replay_file"] = name
+        save_checkpoint(self.out / "checkpoint.pt", state)
+        for old in self.out.glob("replay-*.pt"):
+            if old.name != name:
+                old.unlink(missing_ok=True)
+
+    def load(self) -> bool:
+        from blockrl.utils.io import load_checkpoint
+
+        path = self.out / "checkpoint.pt"
+        if not path.exists():
+            return False
+        ckpt = load_checkpoint(path)
+        replay = load_checkpoint(self.out / ckpt["replay_file"])
+        self.loss.load_state_dict(ckpt["loss"])
+        self.actor_optim.load_state_dict(ckpt["actor_optim"])
+        self.critic_optim.load_state_dict(ckpt["critic_optim"])
+        self.state.update(ckpt["state"])
+        self.buffer.load_state_dict(replay["buffer"])
+        torch.set_rng_state(ckpt["rng"]["torch"])
+        return True
+
+    # -------------------------------------------------------------- training steps
+    def _schedule(self) -> None:
+        final, start, end = self.decay
+        ep = self.state["episodes"]
+        self.explore.sigma = linear_decay(float(self.rl["action_noise"]), ep, start, end, final)
+        self.explore.epsilon = linear_decay(float(self.rl["epsilon"]), ep, start, end, final)
+        self.explore.random = ep < int(self.rl["warmup_episodes"])
+
+    def update(self) -> dict:
+        """One TD3 gradient step (critic every step, actor and targets every ``policy_delay``)."""
+        batch = self.buffer.sample(int(self.rl["batch_size"]))
+        loss_q, meta = self.loss.value_loss(batch)
+        if not torch.isfinite(loss_q):
+            raise FloatingPointError(f"non-finite critic loss ({loss_q.item()}) at update {self.state['updates']}")
+        self.critic_optim.zero_grad(set_to_none=True)
+        loss_q.backward()
+        self.critic_optim.step()
+        out = {"loss_qvalue": loss_q.detach(), "q_pred": meta["pred_value"].mean(), "q_target": meta["target_value"].mean()}
+        self.state["updates"] += 1
+        if self.state["updates"] % int(self.rl["policy_delay"]) == 0:
+            loss_a, meta_a = self.loss.actor_loss(batch)
+            if not torch.isfinite(loss_a):
+                raise FloatingPointError(f"non-finite actor loss ({loss_a.item()}) at update {self.state['updates']}")
+            self.actor_optim.zero_grad(set_to_none=True)
+            loss_a.backward()
+            self.actor_optim.step()
+            self.target_updater.step()
+            out["loss_actor"] = loss_a.detach()
+        return out
+
+    def evaluate(self) -> dict:
+        if self.eval_env is None:
+            self.eval_env = make_env(self.env_cfg, self.encoder, num_envs=int(self.rl["eval_envs"]),
+                                     horizon=self.eval_T, seed=self.seed + 10_000, views=self.views, split="train")
+        metrics, _ = evaluate(self.eval_env, self.actor, int(self.rl["eval_episodes"]), self.eval_T, self.radius,
+                              seed=self.seed + 10_000)
+        return metrics
+
+    # -------------------------------------------------------------- the loop
+    def run(self, resume: bool = False, progress: bool = True) -> dict:
+        from torchrl.collectors import Collector
+        from tqdm import tqdm
+
+        from blockrl.utils.io import write_metrics
+
+        if resume and self.load():
+            print(f"[blockrl-train] resumed from {self.out}/checkpoint.pt at frame {self.state['frames']}")
+        per_iter = self.num_envs * self.T
+        remaining = self.frames - self.state["frames"]
+        if remaining <= 0:
+            return self._finish(write_metrics, status="done")
+        iters = math.ceil(remaining / per_iter)
+        rng = torch.get_rng_state()  # the collector may probe the policy: keep the RNG stream resume-exact
+        collector = Collector(self.env, self.explore, frames_per_batch=per_iter, total_frames=iters * per_iter,
+                              reset_at_each_iter=True, auto_register_policy_transforms=False)
+        torch.set_rng_state(rng)
+        self.env.set_seed(self._iter_seed(self.state["iteration"]))  # after the collector's own first reset
+        bar = tqdm(total=self.frames, initial=self.state["frames"], desc="blockrl-train", unit="frame",
+                   disable=not progress, dynamic_ncols=True)
+        eval_every, ckpt_every = int(self.rl["eval_every"]), int(self.rl["checkpoint_every"])
+        t_start = time.time() - float(self.state["elapsed_s"])
+        threads = torch.get_num_threads()
+        try:
+            self._schedule()
+            for data in collector:
+                # TorchRL's batched envs change torch's thread count when they start or stop; pin it, so that
+                # float reductions (and hence a resumed run) do not depend on when an env was (re)built.
+                torch.set_num_threads(threads)
+                t0 = time.time()
+                self.buffer.extend(data)
+                n_frames = data.numel()
+                done = data["next", "done"].squeeze(-1)
+                finished = int(done.sum())
+                success = data["next", "is_success"].squeeze(-1)[done].float()
+                self.state["frames"] += n_frames
+                self.state["episodes"] += finished
+                self.state["iteration"] += 1
+                row = {"frames": self.state["frames"], "episodes": self.state["episodes"],
+                       "train_success": success.mean().item() if finished else float("nan"),
+                       "train_return": data["next", "reward"].mean().item(),
+                       "sigma": self.explore.sigma, "epsilon": self.explore.epsilon}
+                n_updates = 0
+                if self.state["episodes"] >= int(self.rl["warmup_episodes"]) and len(self.buffer):
+                    n_updates = int(round(float(self.rl["utd_ratio"]) * n_frames))
+                    t1 = time.time()
+                    logs = [self.update() for _ in range(n_updates)]
+                    if logs:
+                        row.update({k: torch.stack([l[k] for l in logs if k in l]).mean().item()
+                                    for k in logs[-1]})
+                        row["updates_per_s"] = n_updates / max(time.time() - t1, 1e-9)
+                row["updates"] = self.state["updates"]
+                self._schedule()
+                collector.update_policy_weights_()
+                f = self.state["frames"]
+                if eval_every > 0 and (f // eval_every > (f - n_frames) // eval_every or f >= self.frames):
+                    ev = self.evaluate()
+                    torch.set_num_threads(threads)
+                    self.state["last_eval"] = {"frames": f, **ev}
+                    self.state["best_success"] = max(self.state["best_success"], ev["success_rate"])
+                    row.update({f"eval/{k}": v for k, v in ev.items()})
+                    bar.set_postfix(success=f"{ev['success_rate']:.2f}")
+                self.state["elapsed_s"] = time.time() - t_start
+                row["minutes"] = self.state["elapsed_s"] / 60
+                row["iter_s"] = time.time() - t0
+                if self.logger is not None:
+                    self.logger.log(row, step=f)
+                self.env.set_seed(self._iter_seed(self.state["iteration"]))
+                if (ckpt_every > 0 and f // ckpt_every > (f - n_frames) // ckpt_every) or f >= self.frames:
+                    self.save()
+                bar.update(n_frames)
+                if f >= self.frames:
+                    break
+        except FloatingPointError as e:
+            msg = (f"stopped: {e}. The last good checkpoint ({self.out / 'checkpoint.pt'}, frame "
+                   f"{self._checkpoint_frame()}) was kept; lower rl.lr or check the encoder's slots.")
+            print(f"[blockrl-train] {msg}")
+            self._finish(write_metrics, status="non-finite loss", error=msg)
+            raise FloatingPointError(msg) from e
+        finally:
+            bar.close()
+            collector.shutdown()  # (TorchRL raises torch's thread count when batched envs shut down: undo it)
+            if self.eval_env is not None:
+                self.eval_env.close()
+                self.eval_env = None
+            torch.set_num_threads(threads)
+        return self._finish(write_metrics, status="done")
+
+    def _iter_seed(self, iteration: int) -> int:
+        return self.seed * 1_000_003 + 1009 * int(iteration)
+
+    def _checkpoint_frame(self):
+        p = self.out / "checkpoint.pt"
+        if not p.exists():
+            return None
+        from blockrl.utils.io import load_checkpoint
+
+        return load_checkpoint(p)["state"]["frames"]
+
+    def _finish(self, write_metrics, status: str, error: str | None = None) -> dict:
+        m = {"status": status, "frames": self.state["frames"], "episodes": self.state["episodes"],
+             "updates": self.state["updates"], "minutes": self.state["elapsed_s"] / 60,
+             "best_eval_success": self.state["best_success"], "final_eval": self.state["last_eval"],
+             "num_objects": self.num_objects, "horizon": self.T, "policy": getattr(self.policy_factory, "name", "?"),
+             "encoder": encoder_kind(self.encoder)}
+        if error:
+            m["error"] = error
+        write_metrics(self.out, m)
+        return m
+
+
+# ---------------------------------------------------------------------------------------------- entry point
+def _main(cfg) -> dict:
+    from blockrl.utils.io import prepare_out
+    from blockrl.utils.logging import RunLogger
+
+    out = prepare_out(cfg.out)
+    config = to_container(cfg)
+    torch.set_num_threads(int(config.get("threads") or torch.get_num_threads()))
+    logger = RunLogger(out, "train", config=config, use_wandb=bool(config.get("wandb", True)),
+                       resume=bool(config.get("resume", False)))
+    try:
+        trainer = Trainer(config, out, logger=logger)
+        metrics = trainer.run(resume=bool(config.get("resume", False)), progress=bool(config.get("progress", True)))
+        try:
+            from blockrl.viz.curves import plot_curves
+
+            cols = ["train_success", "eval/success_rate", "loss_qvalue", "loss_actor"]
+            plot_curves(out / "train.csv", out / "learning_curve.png", y=cols, x="frames")
+        except Exception as e:  # noqa: BLE001 - a missing plot must not fail a finished run
+            print(f"[blockrl-train] learning curve not drawn ({type(e).__name__}: {e})")
+    finally:
+        logger.close()
+    return metrics
+
+
+def main() -> Any:
+    import hydra
+
+    return hydra.main(config_path="../conf", config_name="train", version_base="1.3")(_main)()
+
+
+if __name__ == "__main__":
+    main()

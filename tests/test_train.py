@@ -1,0 +1,173 @@
+"""blockrl-train pieces: the TD3 loss changes (action penalty, target clamp), exploration, ECRL's decay, a short
+run on the fake push env (checkpoint, metrics), exact resume, and the stop on a non-finite loss."""
+import copy
+import json
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+
+from blockrl.encoders.state import StateEncoder
+from blockrl.train.train import ExplorationPolicy, TD3HERLoss, Trainer, horizon_for, linear_decay, per_objects
+from torchrl.objectives import ValueEstimators
+
+torch.set_num_threads(1)
+
+RL = dict(num_envs=2, batch_size=16, buffer_size=2000, warmup_episodes=2, eval_every=24, eval_episodes=2,
+          eval_envs=2, checkpoint_every=24, parallel=False, horizon=6, eval_horizon=None, lr=5e-4, gamma=0.98,
+          tau=0.05, action_noise=0.2, epsilon=0.3,
+          decay=dict(final_fraction=0.5, epoch_episodes=1, start_epochs=2, end_epochs=6),
+          her_ratio=0.3, her_goal_source=None, utd_ratio=0.5, policy_delay=2, target_noise=0.2,
+          target_noise_clip=0.5, action_l2=1.0, target_value_range=[-100.0, 0.0], loss_function="l2",
+          success_radius=0.04, views=None)
+POLICY = {"_target_": "blockrl.policies.EITPolicy", "embed_dim": 16, "num_heads": 2, "mlp_hidden": 16,
+          "head_layers": 1}
+
+
+def make_cfg(frames=48, **rl):
+    return {"seed": 0, "frames": frames, "rl": {**copy.deepcopy(RL), **rl},
+            "env": {"_target_": "test_transform.FakePushEnv", "num_objects": 1},
+            "encoder": {"_target_": "blockrl.encoders.state.StateEncoder", "num_objects": 1},
+            "policy": dict(POLICY)}
+
+
+class Actor(torch.nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.lin = torch.nn.Linear(2, 3)
+
+    def forward(self, slots, goal_slots):
+        return torch.tanh(self.lin(torch.stack([slots.mean((-1, -2)), goal_slots.mean((-1, -2))], -1)))
+
+
+class Critic(torch.nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.lin = torch.nn.Linear(5, 1)
+
+    def forward(self, slots, goal_slots, action):
+        return self.lin(torch.cat([slots.mean((-1, -2))[..., None], goal_slots.mean((-1, -2))[..., None], action], -1))
+
+
+def _loss(**kw):
+    actor = TensorDictModule(Actor(), ["slots", "goal_slots"], ["action"])
+    critic = TensorDictModule(Critic(), ["slots", "goal_slots", "action"], ["state_action_value"])
+    loss = TD3HERLoss(actor, critic, bounds=(-1.0, 1.0), action_l2=1.0, deactivate_vmap=True, **kw)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=0.98)
+    return loss, actor
+
+
+def _batch(b=8, reward=-0.1):
+    s = torch.randn(b, 3, 4)
+    return TensorDict({"slots": s, "goal_slots": s.flip(0), "action": torch.rand(b, 3) * 2 - 1,
+                       "next": {"slots": s + 0.1, "goal_slots": s.flip(0), "reward": torch.full((b, 1), reward),
+                                "done": torch.zeros(b, 1, dtype=torch.bool),
+                                "terminated": torch.zeros(b, 1, dtype=torch.bool)}}, [b])
+
+
+def test_actor_loss_adds_the_action_penalty():
+    loss, actor = _loss()
+    td = _batch()
+    val, meta = loss.actor_loss(td)
+    a = actor(td.clone())["action"]
+    q = loss.qvalue_network_params[0]
+    with q.to_module(loss.qvalue_network):
+        qv = loss.qvalue_network(td.clone().set("action", a))["state_action_value"].squeeze(-1)
+    torch.testing.assert_close(val, (-qv + a.pow(2).mean(-1)).mean())
+    val.backward()
+    assert actor.module.lin.weight.grad is not None
+
+
+def test_target_values_are_clamped_to_the_return_range():
+    loss, _ = _loss(target_value_range=(-100.0, 0.0))
+    _, meta = loss.value_loss(_batch(reward=-1e4))
+    assert (meta["target_value"] >= -100.0).all()
+    _, meta = loss.value_loss(_batch(reward=+50.0))
+    assert (meta["target_value"] <= 0.0).all()
+    free, _ = _loss(target_value_range=None)
+    _, meta = free.value_loss(_batch(reward=-1e4))
+    assert (meta["target_value"] < -1000).all()
+
+
+def test_exploration_policy_noise_epsilon_and_warmup():
+    actor = TensorDictModule(Actor(), ["slots", "goal_slots"], ["action"])
+    td = _batch(256).select("slots", "goal_slots")
+    greedy = actor(td.clone())["action"]
+    pol = ExplorationPolicy(actor, sigma=0.0, epsilon=0.0)
+    torch.testing.assert_close(pol(td.clone())["action"], greedy)
+    pol.sigma = 0.2
+    noisy = pol(td.clone())["action"]
+    assert 0.1 < (noisy - greedy).std() < 0.3 and noisy.abs().max() <= 1
+    pol.sigma, pol.epsilon = 0.0, 1.0
+    uni = pol(td.clone())["action"]
+    assert not torch.allclose(uni, greedy) and uni.abs().max() <= 1 and uni.std() > 0.4
+    pol.epsilon, pol.random = 0.0, True
+    assert not torch.allclose(pol(td.clone())["action"], greedy)
+
+
+def test_ecrl_decay_schedule_and_per_object_settings():
+    assert linear_decay(0.3, 5, 10, 20, 0.5) == 0.3
+    assert linear_decay(0.3, 15, 10, 20, 0.5) == pytest.approx(0.225)
+    assert linear_decay(0.3, 25, 10, 20, 0.5) == pytest.approx(0.15)
+    assert per_objects([1, 2, 3], 2, "x") == 2 and per_objects(7, 3, "x") == 7
+    with pytest.raises(ValueError, match="no entry for 4 objects"):
+        per_objects([1, 2, 3], 4, "frames")
+    assert horizon_for({"horizon": None}, 2) == 50 and horizon_for({"horizon": 9}, 2) == 9
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("full")
+    tr = Trainer(make_cfg(frames=48), out)
+    return tr, tr.run(progress=False), out
+
+
+def test_short_run_writes_checkpoint_metrics_and_learns_on_her_batches(full_run):
+    tr, m, tmp_path = full_run
+    assert m["status"] == "done" and m["frames"] == 48 and m["episodes"] == 8
+    # the first iteration's 2 episodes are the random warm-up; updates follow every iteration, 0.5 per transition
+    assert m["updates"] == 4 * 6
+    assert tr.explore.random is False
+    assert set(m["final_eval"]) >= {"success_rate", "success_fraction", "avg_return", "max_obj_dist", "avg_obj_dist"}
+    assert json.loads((tmp_path / "metrics.json").read_text())["frames"] == 48
+    assert (tmp_path / "checkpoint.pt").exists() and len(list(tmp_path.glob("replay-*.pt"))) == 1
+    assert len(tr.buffer) == 48 and tr.buffer.num_episodes == 8
+    assert tr.explore.epsilon == pytest.approx(0.15) and tr.explore.sigma == pytest.approx(0.1)  # decayed by 8 eps
+
+
+def test_resume_is_exact(full_run, tmp_path):
+    full = full_run[0]
+    part = Trainer(make_cfg(frames=24), tmp_path / "part")
+    part.run(progress=False)
+    resumed = Trainer(make_cfg(frames=48), tmp_path / "part")
+    resumed.run(resume=True, progress=False)
+    a, b = full.loss.state_dict(), resumed.loss.state_dict()
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=f"{k} differs after resume")
+    assert full.state["updates"] == resumed.state["updates"]
+    assert (full.buffer.sample(8) == resumed.buffer.sample(8)).all()
+
+
+def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
+    tr = Trainer(make_cfg(frames=24), tmp_path)
+    tr.run(progress=False)
+    good = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    tr2 = Trainer(make_cfg(frames=48), tmp_path)
+    tr2.load()
+    with torch.no_grad():
+        p = [v for v in tr2.loss.qvalue_network_params.values(True, True) if v.is_floating_point()][0]
+        p.fill_(float("nan"))
+    with pytest.raises(FloatingPointError, match="last good checkpoint"):
+        tr2.run(resume=False, progress=False)
+    kept = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    assert kept["state"]["frames"] == good["state"]["frames"] == 24
+    assert json.loads((tmp_path / "metrics.json").read_text())["status"] == "non-finite loss"
+
+
+def test_image_encoder_without_checkpoint_is_a_clear_error(tmp_path):
+    cfg = make_cfg()
+    cfg["encoder"] = {"_target_": "blockrl.encoders.scene_model.SceneModel"}
+    with pytest.raises(ValueError, match="encoder.checkpoint"):
+        Trainer(cfg, tmp_path)
