@@ -106,7 +106,7 @@ def check_slots(layout: SlotLayout, slots: torch.Tensor, name: str = SLOTS_KEY) 
 
 
 def select_slots(x: torch.Tensor, idx: tuple[int, ...]) -> torch.Tensor:
-    """``x[..., idx, :]``: a view for a contiguous run of indices, else ``index_select``.
+    """``x[..., idx, :]`` (slots, or blocks of unflattened slots): a view for a contiguous run, else ``index_select``.
 
     Indices stay Python tuples rather than module buffers, so TD3Loss's parameter TensorDicts (which it
     vmaps, copies and soft-updates) hold only float weights.

@@ -20,6 +20,8 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
+from blockrl.policies.common import select_slots
+
 MATCHERS = ("auto", "bruteforce", "scipy")
 BRUTEFORCE_MAX_K = 6
 
@@ -30,15 +32,16 @@ def matching_cost(current: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
     return (current.unsqueeze(-2) - goal.unsqueeze(-3)).pow(2).sum(-1).clamp_min(0).sqrt()
 
 
-@lru_cache(maxsize=16)
-def _permutations(k: int) -> tuple[tuple[int, ...], ...]:
-    return tuple(itertools.permutations(range(k)))
+@lru_cache(maxsize=32)
+def _permutations(k: int, device: str) -> torch.Tensor:
+    """All K! permutations ``[K!, K]``, cached per device (no host-to-device copy per call)."""
+    return torch.tensor(tuple(itertools.permutations(range(k))), dtype=torch.long, device=device)
 
 
 def assign_bruteforce(cost: torch.Tensor) -> torch.Tensor:
     """Minimum-cost assignment by enumerating permutations: ``cost [*, K, K] -> perm [*, K]`` (row i -> column)."""
     k = cost.shape[-1]
-    perms = torch.tensor(_permutations(k), dtype=torch.long, device=cost.device)  # [P, K]
+    perms = _permutations(k, str(cost.device))  # [P, K]
     rows = torch.arange(k, device=cost.device)
     totals = cost[..., rows, perms].sum(-1)  # [*, P]
     return perms[totals.argmin(-1)]
@@ -79,11 +82,11 @@ def match_goal_objects(
     ``static_blocks``. Returns ``(goal_matched [*, K, D], perm [*, K])``; the gather is differentiable w.r.t.
     ``goal`` (only the choice of permutation is not).
     """
-    static = torch.as_tensor(tuple(static_blocks), dtype=torch.long, device=current.device)
-    if static.numel() == 0:
+    static = tuple(int(b) for b in static_blocks)
+    if not static:
         raise ValueError("matching needs at least one static (non-position) block")
-    cur_s = current.unflatten(-1, (num_blocks, -1)).index_select(-2, static).flatten(-2)
-    goal_s = goal.unflatten(-1, (num_blocks, -1)).index_select(-2, static).flatten(-2)
+    cur_s = select_slots(current.unflatten(-1, (num_blocks, -1)), static).flatten(-2)
+    goal_s = select_slots(goal.unflatten(-1, (num_blocks, -1)), static).flatten(-2)
     perm = hungarian_match(matching_cost(cur_s, goal_s), matcher)
     matched = torch.gather(goal, -2, perm.unsqueeze(-1).expand_as(goal))
     return matched, perm
