@@ -45,6 +45,13 @@ def cone_vertices(segments: int = _CONE_SEGMENTS) -> np.ndarray:
     return np.concatenate([[[0.0, 0.0, 1.0]], ring, [[0.0, 0.0, -1.0]]], axis=0)
 
 
+def cylinder_vertices(segments: int = _CONE_SEGMENTS) -> np.ndarray:
+    """A unit cylinder (radius 1, z in [-1, 1]) as a mesh: smooth even with the coarse primitive tessellation."""
+    angles = np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
+    ring = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    return np.concatenate([np.c_[ring, -np.ones(segments)], np.c_[ring, np.ones(segments)]], axis=0)
+
+
 def object_mass_inertia(shape: str, h: float, density: float = OBJECT_DENSITY):
     """Mass, diagonal inertia and centre-of-mass offset (body frame at the bounding-box centre)."""
     if shape == "cube":
@@ -127,9 +134,10 @@ class TabletopScene:
         root.option.cone = "elliptic"
         root.option.noslip_iterations = 0
         root.visual.quality.shadowsize = 0
-        # coarse tessellation: triangle count dominates software rendering time (shared/NOTES.md)
-        root.visual.quality.numslices = 12
-        root.visual.quality.numstacks = 4
+        # coarse tessellation: triangle count dominates software rendering time (shared/NOTES.md); the floor plane
+        # is drawn as one quad (its third size is the render grid spacing)
+        root.visual.quality.numslices = 8
+        root.visual.quality.numstacks = 3
         root.visual.quality.numquads = 1
         root.visual.headlight.ambient = (0.45, 0.45, 0.45)
         root.visual.headlight.diffuse = (0.45, 0.45, 0.45)
@@ -148,7 +156,7 @@ class TabletopScene:
         wb = root.worldbody
         wb.add("light", name="top", pos=[0.3, 0.0, 2.0], dir=[-0.15, 0.0, -1.0], directional=True,
                castshadow=False, diffuse=[0.55, 0.55, 0.55], specular=[0.05, 0.05, 0.05])
-        wb.add("geom", name="floor", type="plane", size=[3.0, 3.0, 0.1], pos=[0, 0, -TABLE_HEIGHT],
+        wb.add("geom", name="floor", type="plane", size=[3.0, 3.0, 3.0], pos=[0, 0, -TABLE_HEIGHT],
                rgba=FLOOR_RGBA, contype=1, conaffinity=1)
         tx, ty = TABLE_HALF
         wb.add("geom", name="table", type="box", size=[tx, ty, 0.02], pos=[0, 0, -0.02], rgba=TABLE_RGBA,
@@ -166,10 +174,12 @@ class TabletopScene:
         for v in range(self.max_views):
             wb.add("camera", name=f"view{v}", pos=[1.0, 0.0, 1.0], quat=[1, 0, 0, 0], mode="fixed", fovy=45.0)
 
-        if "cone" in self.shapes:
-            verts = cone_vertices().reshape(-1)
-            for size in SIZES:
-                root.asset.add("mesh", name=f"cone_{size}", vertex=verts, scale=[SIZE_HALF_EXTENT[size]] * 3)
+        # cones (no MuJoCo primitive) and object cylinders are meshes; the robot's primitives render coarsely
+        for shape, verts in (("cone", cone_vertices()), ("cylinder", cylinder_vertices())):
+            if shape in self.shapes:
+                for size in SIZES:
+                    root.asset.add("mesh", name=f"{shape}_{size}", vertex=verts.reshape(-1),
+                                   scale=[SIZE_HALF_EXTENT[size]] * 3)
         for i in range(self.num_objects):
             body = wb.add("body", name=f"obj{i}", pos=[0, 0, PARK_Z - i])
             body.add("freejoint", name=f"obj{i}_joint")
@@ -180,12 +190,10 @@ class TabletopScene:
                               conaffinity=0, group=_HIDDEN_GROUP, mass=0.01)
                     if shape == "cube":
                         body.add("geom", type="box", size=[h, h, h], **kw)
-                    elif shape == "cylinder":
-                        body.add("geom", type="cylinder", size=[h, h], **kw)
                     elif shape == "sphere":
                         body.add("geom", type="sphere", size=[h], **kw)
-                    else:
-                        body.add("geom", type="mesh", mesh=f"cone_{size}", **kw)
+                    else:  # cone, cylinder
+                        body.add("geom", type="mesh", mesh=f"{shape}_{size}", **kw)
         return root
 
     def _index(self) -> None:
