@@ -18,18 +18,19 @@ import numpy as np
 import torch
 
 
-def _env_rate(make, steps: int) -> float:
+def _env_rate(make, steps: int) -> tuple[float, float]:
+    """(steps/s of wall time, steps/s of this process's CPU time: robust to other jobs on a shared machine)."""
     env = make()
     env.rollout(5, break_when_any_done=False)
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     env.rollout(steps, break_when_any_done=False)
-    dt = time.perf_counter() - t
+    dt, dc = time.perf_counter() - t, time.process_time() - c
     n = steps * (env.batch_size[0] if len(env.batch_size) else 1)
     env.close()
-    return n / dt
+    return n / dt, n / dc
 
 
-def _render_rate(image_size: int, segmentation: bool, n: int) -> float:
+def _render_rate(image_size: int, segmentation: bool, n: int) -> tuple[float, float]:
     from blockrl.envs.attributes import ObjectSpec
     from blockrl.envs.cameras import fixed_camera
     from blockrl.envs.scene import TabletopScene
@@ -39,10 +40,10 @@ def _render_rate(image_size: int, segmentation: bool, n: int) -> float:
     scene.set_object_poses([[0.05, 0.1], [-0.1, -0.1]])
     cams = [fixed_camera(c) for c in ("front", "left", "right")]
     scene.render(cams, segmentation=segmentation)
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     for _ in range(n):
         scene.render(cams, segmentation=segmentation)
-    rate = n / (time.perf_counter() - t)
+    rate = n / (time.perf_counter() - t), n / (time.process_time() - c)
     scene.close()
     return rate
 
@@ -59,7 +60,8 @@ def main() -> None:
 
     n = args.steps
     out: dict = {"steps_per_setting": n, "cpu_count": os.cpu_count(), "load_avg_start": os.getloadavg()[0],
-                 "units": "env steps/s (batched envs: steps summed over sub-envs); renderer: 3-view renders/s"}
+                 "units": "[per wall second, per CPU second of this process] env steps (batched: summed over "
+                          "sub-envs; ParallelEnv CPU excludes the workers) or 3-view renders"}
     out["renderer_3views_64_rgb"] = _render_rate(64, False, n)
     out["renderer_3views_64_rgb_seg"] = _render_rate(64, True, n)
     out["renderer_3views_128_rgb_seg"] = _render_rate(128, True, n)
@@ -74,7 +76,12 @@ def main() -> None:
         out["parallel2_render_false"] = _env_rate(
             lambda: ParallelEnv(2, functools.partial(FrankaPushEnv, render=False)), n // 2)
     out["load_avg_end"] = os.getloadavg()[0]
-    print(json.dumps({k: (round(v, 1) if isinstance(v, float) else v) for k, v in out.items()}))
+    def fmt(v):
+        if isinstance(v, tuple):
+            return [round(x, 1) for x in v]
+        return round(v, 2) if isinstance(v, float) else v
+
+    print(json.dumps({k: fmt(v) for k, v in out.items()}))
 
 
 if __name__ == "__main__":

@@ -118,6 +118,7 @@ class TabletopScene:
         self.physics = mjcf.Physics.from_mjcf_model(self.model_xml_root)
         self._index()
         self.specs: list[ObjectSpec | None] = [None] * self.num_objects
+        self._visibility_version = 0
         for i in range(self.num_objects):
             self._show_slot(i, None)
         if self.with_robot:
@@ -258,6 +259,7 @@ class TabletopScene:
             if s.size not in SIZES:
                 raise ValueError(f"unknown size {s.size!r}; allowed values are {list(SIZES)}")
         self.specs = list(specs) + [None] * (self.num_objects - len(specs))
+        self._visibility_version += 1
         for i, spec in enumerate(self.specs):
             self._show_slot(i, spec)
         # masses changed: refresh derived constants (mj_setConst works on a scratch copy of the state)
@@ -445,16 +447,27 @@ class TabletopScene:
         rgb = rgb_buf[::-1].reshape(h, n, w, 3).transpose(1, 0, 2, 3)
         seg = None
         if segmentation:
-            lut = np.zeros(scene.ngeom + 2, dtype=np.uint8)
-            for k in range(scene.ngeom):
-                sg = scene.geoms[k]
-                if sg.objtype == mujoco.mjtObj.mjOBJ_GEOM:
-                    lut[sg.segid + 1] = self.geom_role[sg.objid]
+            lut = self._segmentation_lut(scene)
             ids = seg_buf[::-1].astype(np.int32)
             ids = ids[..., 0] + (ids[..., 1] << 8) + (ids[..., 2] << 16)
             ids = np.minimum(ids, scene.ngeom + 1)
             seg = lut[ids].reshape(h, n, w).transpose(1, 0, 2)
         return np.ascontiguousarray(rgb), (np.ascontiguousarray(seg) if seg is not None else None)
+
+    def _segmentation_lut(self, scene) -> np.ndarray:
+        """Segment id (scene geom index + 1) -> label. The scene's geom list only changes with the visible geom set
+        (``set_objects``), so the table is cached on that and rebuilt when the geom count differs."""
+        key = (self._visibility_version, scene.ngeom)
+        cached = self._render_state.get("lut")
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        lut = np.zeros(scene.ngeom + 2, dtype=np.uint8)
+        for k in range(scene.ngeom):
+            sg = scene.geoms[k]
+            if sg.objtype == mujoco.mjtObj.mjOBJ_GEOM:
+                lut[sg.segid + 1] = self.geom_role[sg.objid]
+        self._render_state["lut"] = (key, lut)
+        return lut
 
     def close(self) -> None:
         if self._render_state is not None:
