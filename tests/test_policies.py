@@ -286,6 +286,11 @@ def test_hydra_configs(name, scale):
         assert (f.embed_dim, f.num_heads, f.mlp_hidden) == (64, 8, 256)
     actor = get_policy(cfg.policy).make_actor(LAYOUT)
     assert actor.module(slots(2), slots(2, seed=1)).shape == (2, 3)
+    # a resolved plain dict (what a trainer keeps in its checkpoint config) works too
+    from omegaconf import OmegaConf
+
+    plain = OmegaConf.to_container(cfg.policy, resolve=True)
+    assert get_policy(plain) == f
 
 
 def test_scipy_matcher_refuses_vmap_with_a_clear_error():
