@@ -313,3 +313,14 @@ def test_scene_does_not_depend_on_history(cfg):
     a.close(), b.close()
     for k in x:
         assert np.array_equal(x[k], y[k]), k
+
+
+def test_preview_command(clevr_ref, tmp_path):
+    from blockrl.data.preview import describe_objects, main
+
+    main([str(clevr_ref), "--part", "test", "--scenes", "2", "--out", str(tmp_path / "p.png")])
+    assert (tmp_path / "p.png").stat().st_size > 1000
+    td = load_dataset(clevr_ref, "test")
+    lines = describe_objects(td["object_factors"][0].numpy(), td["object_pos"][0].numpy())
+    f = td["object_factors"][0, 0].tolist()
+    assert lines[0].startswith(f"id 2: {A.SIZES[f[1]]} {A.COLOR_NAMES[f[2]]} {A.SHAPES[f[0]]} ({A.MATERIALS[f[3]]})")

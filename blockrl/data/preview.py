@@ -80,3 +80,25 @@ def save_preview(td, path, num_scenes: int = 4, title: str = "") -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def main(argv=None) -> None:
+    """``python -m blockrl.data.preview DIR [--part test] [--scenes 4] [--out DIR/preview.png]``."""
+    import argparse
+
+    from blockrl.data.storage import load_dataset, read_manifest
+
+    ap = argparse.ArgumentParser(description="PNG grid of sample scenes of a blockrl dataset")
+    ap.add_argument("root")
+    ap.add_argument("--part", default="train")
+    ap.add_argument("--scenes", type=int, default=4)
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args(argv)
+    td = load_dataset(args.root, args.part, allow_partial=True)
+    name = read_manifest(args.root).get("dataset", "")
+    out = args.out or str(Path(args.root) / f"preview_{args.part}.png")
+    print(save_preview(td, out, args.scenes, title=f"{name} {args.part}"))
+
+
+if __name__ == "__main__":
+    main()
