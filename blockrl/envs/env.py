@@ -53,6 +53,8 @@ def push_success(achieved_goal: torch.Tensor, desired_goal: torch.Tensor, radius
 
 def parse_cameras(cameras) -> tuple[tuple[str, ...], int]:
     """``("front", ...)`` -> (names, 0); ``"random:N"`` -> ((), N). Raises on unknown names."""
+    if not isinstance(cameras, str) and len(cameras) == 1 and str(cameras[0]).startswith("random:"):
+        cameras = str(cameras[0])  # [random:N] from a config list
     if isinstance(cameras, str):
         if cameras.startswith("random:"):
             try:
