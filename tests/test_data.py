@@ -236,7 +236,6 @@ def test_manifest_validation_errors(clevr_ref, tmp_path):
 # --- franka3d -------------------------------------------------------------------------------------------------
 def test_franka_dataset_content(franka_ds):
     from blockrl.envs.cameras import project
-    from blockrl.envs.panda import HOME_QPOS  # noqa: F401  (the robot module exists)
 
     td = load_dataset(franka_ds, "train", verify=True)
     assert td["ee_pos"].shape == (6, 3) and td["object_factors"].shape == (6, 3, 3)

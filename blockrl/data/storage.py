@@ -142,10 +142,10 @@ class DatasetWriter:
             if td.batch_size[0] == n:
                 return td
             shutil.rmtree(path)
-        template = TensorDict(
-            {k: torch.empty((n, *shape), dtype=dtype) for k, (shape, dtype) in self.keys.items()}, batch_size=[n]
-        )  # torch.empty of a large size only reserves address space; memmap_like writes sparse files
-        return template.memmap_like(path)
+        td = TensorDict(batch_size=[n]).memmap_(path)
+        for k, (shape, dtype) in self.keys.items():  # sparse files at full size: no RAM is needed up front
+            td.make_memmap(k, (n, *shape), dtype=dtype)
+        return td
 
     def committed(self, part: str) -> int:
         return int(read_json(self.root / PROGRESS).get(part, 0))
