@@ -238,3 +238,46 @@ def test_splits_spawn_their_own_factors():
         assert all(COLOR_NAMES[c] in UNSEEN_COLORS for c in f[:, 2].tolist())
         assert all(SHAPES[s] in ("cube", "cylinder", "cone") for s in f[:, 0].tolist())
     e.close()
+
+
+def test_goal_pixels_show_the_objects_at_the_goal():
+    from blockrl.envs.cameras import project
+
+    e = make(image_size=64, num_objects=2)
+    td = e.reset()
+    rgb, seg = e.render_goal()
+    np.testing.assert_array_equal(rgb, td["goal_pixels"].numpy())  # goal_pixels is this goal scene
+    torch.testing.assert_close(torch.as_tensor(e.scene.object_positions(), dtype=torch.float32), td["object_pos"])
+    half = e.scene.object_half_extents()
+    goal = np.c_[td["desired_goal"].numpy(), half]
+    for v in range(3):
+        uv, _ = project(goal, td["cam_extrinsics"][v].double().numpy(), td["cam_intrinsics"][v].double().numpy())
+        for i, (u, vv) in enumerate(uv):
+            assert seg[v, int(vv), int(u)] == 2 + i
+    # and the start view shows them at the start positions
+    start_seg = td["segmentation"].numpy()
+    for v in range(3):
+        uv, _ = project(td["object_pos"].double().numpy(), td["cam_extrinsics"][v].double().numpy(),
+                        td["cam_intrinsics"][v].double().numpy())
+        for i, (u, vv) in enumerate(uv):
+            assert start_seg[v, int(vv), int(u)] == 2 + i
+    e.close()
+
+
+def test_blockrl_render_writes_png_and_metrics(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "r"
+    cmd = [sys.executable, "-m", "blockrl.train.render", f"out={out}", "env.split=ood", "env.image_size=16",
+           "env.cameras=random:2", "env.num_objects=1", "scale_up=1"]
+    subprocess.run(cmd, check=True, capture_output=True, timeout=120)
+    from PIL import Image
+
+    img = np.asarray(Image.open(out / "render.png"))
+    assert img.ndim == 3 and img.shape[0] > 2 * 16 and img.shape[1] > 4 * 16
+    metrics = json.loads((out / "metrics.json").read_text())
+    ep = metrics["episodes"][0]
+    assert ep["split"] == "ood" and len(ep["cameras"]) == 2
+    assert ep["objects"][0]["color"] in ("pink", "lime", "navy", "teal", "olive", "maroon")
