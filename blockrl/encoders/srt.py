@@ -44,7 +44,12 @@ class Attention(nn.Module):
             k, v = map(self._split, self.to_kv(context).chunk(2, dim=-1))
         else:
             q, k, v = map(self._split, self.to_qkv(x).chunk(3, dim=-1))
-        out = F.scaled_dot_product_attention(q, k, v)
+        if q.device.type == "cpu" and q.dtype == torch.bfloat16:
+            # measured here: PyTorch's CPU flash-attention kernel is 2-3x slower in bf16 than in fp32
+            with torch.autocast("cpu", enabled=False):
+                out = F.scaled_dot_product_attention(q.float(), k.float(), v.float()).to(q.dtype)
+        else:
+            out = F.scaled_dot_product_attention(q, k, v)
         return self.to_out(out.transpose(-2, -3).flatten(-2))
 
 
@@ -123,28 +128,51 @@ class SRTEncoder(nn.Module):
         code = self.ray_encoder(origins, dirs)  # [BV, H*W, C]
         return code.unflatten(1, (height, width)).permute(0, 3, 1, 2)
 
-    def _key(self, kind: str, extrinsics, intrinsics, height, width) -> str:
-        h = hashlib.sha1()
-        for t in (extrinsics, intrinsics):
-            h.update(t.detach().float().cpu().contiguous().numpy().tobytes())
-        return f"{kind}:{height}x{width}:{extrinsics.device}:{h.hexdigest()}"
+    def _tap_masks(self, height: int, width: int, device) -> torch.Tensor:
+        """``[9, H, W]``: 1 where 3x3 tap ``(i, j)`` of a padding-1 conv reads inside the image."""
+        key = (height, width, str(device))
+        if getattr(self, "_masks_key", None) != key:
+            ones = torch.ones(1, 1, height, width, device=device)
+            eye = torch.eye(9, device=device).view(9, 1, 3, 3)
+            self._masks = F.conv2d(ones, eye, padding=1)[0]  # tap t reads pixel (y+i-1, x+j-1)
+            self._masks_key = key
+        return self._masks
+
+    def compute_ray_part(self, extrinsics, intrinsics, height: int, width: int) -> torch.Tensor:
+        """``ray_conv(ray_code)`` computed exactly but cheaply: the origin code is constant over an image, so its
+        3x3 conv is a per-image vector per tap times the tap's in-image mask (an einsum instead of a conv over
+        ``6 * origin_octaves`` full-resolution channels); only the direction code is convolved."""
+        ext = extrinsics.flatten(0, -3).float()
+        _, dirs = image_rays(ext, intrinsics.flatten(0, -3).float(), height, width)
+        no = 6 * self.ray_encoder.origin.num_octaves
+        w = self.stem.ray_conv.weight  # [C, no + nd, 3, 3]
+        dir_code = self.ray_encoder.dir(dirs).unflatten(1, (height, width)).permute(0, 3, 1, 2)
+        part = F.conv2d(dir_code, w[:, no:], padding=1)
+        per_tap = torch.einsum("bc,oct->bot", self.ray_encoder.origin(ext[:, :3, 3]), w[:, :no].flatten(2))
+        return part + torch.einsum("bot,thw->bohw", per_tap, self._tap_masks(height, width, ext.device))
 
     def ray_part(self, extrinsics, intrinsics, height: int, width: int) -> torch.Tensor:
         """``ray_conv(ray_code)``; cached per camera set when no gradient can flow into ``ray_conv``."""
         frozen = not (torch.is_grad_enabled() and self.stem.ray_conv.weight.requires_grad)
         if not (self.cache_rays and frozen):
-            return self.stem.ray_conv(self.ray_code(extrinsics, intrinsics, height, width))
+            return self.compute_ray_part(extrinsics, intrinsics, height, width)
         w = self.stem.ray_conv.weight
         key = self._key("part", extrinsics, intrinsics, height, width)
         stamp = (w.data_ptr(), w._version, w.dtype, torch.is_autocast_enabled(w.device.type))
         hit = self._cache.get(key)
         if hit is not None and hit[0] == stamp:
             return hit[1]
-        part = self.stem.ray_conv(self.ray_code(extrinsics, intrinsics, height, width))
+        part = self.compute_ray_part(extrinsics, intrinsics, height, width)
         if len(self._cache) >= 8:
             self._cache.pop(next(iter(self._cache)))
         self._cache[key] = (stamp, part)
         return part
+
+    def _key(self, kind: str, extrinsics, intrinsics, height, width) -> str:
+        h = hashlib.sha1()
+        for t in (extrinsics, intrinsics):
+            h.update(t.detach().float().cpu().contiguous().numpy().tobytes())
+        return f"{kind}:{height}x{width}:{extrinsics.device}:{h.hexdigest()}"
 
     def clear_cache(self) -> None:
         self._cache.clear()
@@ -164,7 +192,7 @@ class SRTEncoder(nn.Module):
                 rgb = rgb.contiguous(memory_format=torch.channels_last)
             else:
                 rgb, part = rgb.contiguous(), part.contiguous()
-            x = self.stem(rgb, part)
+            x = self.stem(rgb, part.contiguous(memory_format=torch.channels_last) if self.channels_last else part)
         tokens = x.flatten(2).transpose(1, 2).reshape(b, -1, x.shape[1])  # [B, V*h*w, C]
         for blk in self.blocks:
             tokens = blk(tokens)
