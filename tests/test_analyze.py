@@ -166,7 +166,7 @@ def test_oracle_analysis_exact_numbers_and_checkpoint(tmp_path, spheres):
     assert m["novel_views"] == [2, 3, 4] and m["multi_view"]["num_scenes"] == 12
     assert m["psnr"] == pytest.approx(40.0, abs=1e-3)
     assert m["fg_ari"] == pytest.approx(1.0)
-    assert m["multi_view"]["mean_match_iou"] == pytest.approx(1.0)
+    assert m["multi_view"]["mean_match_iou"] == pytest.approx(1.0) and m["multi_view"]["match_overlap_frac"] == 1.0
     assert m["table7"]["single_view"]["fg_ari"] == pytest.approx(1.0)
     assert m["D"] > 0.75 and m["C"] > 0.75 and m["I"] > 0.6
     assert m["position_blocks"] == [3, 4] and not m["position_blocks_fallback"]

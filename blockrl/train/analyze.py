@@ -69,6 +69,8 @@ class Collected:
             "num_scenes": len(self.psnr),
             "num_objects": len(self.codes),
             "mean_match_iou": float(np.mean(self.iou)) if self.iou else float("nan"),
+            # objects whose matched slot owns some of their rays (else DCI reads arbitrary slots)
+            "match_overlap_frac": float(np.mean(np.asarray(self.iou) > 0)) if self.iou else float("nan"),
         }
 
 
