@@ -171,3 +171,20 @@ def test_image_encoder_without_checkpoint_is_a_clear_error(tmp_path):
     cfg["encoder"] = {"_target_": "blockrl.encoders.scene_model.SceneModel"}
     with pytest.raises(ValueError, match="encoder.checkpoint"):
         Trainer(cfg, tmp_path)
+
+
+def test_cli_config_runs_on_the_real_state_env(tmp_path):
+    from hydra import compose, initialize_config_dir
+
+    import blockrl.train.train as train_mod
+
+    conf = str(__import__("pathlib").Path(train_mod.__file__).parents[1] / "conf")
+    with initialize_config_dir(config_dir=conf, version_base="1.3"):
+        cfg = compose("train", overrides=["encoder=state", "policy=bt", "env.num_objects=1", "scale=tiny",
+                                          f"out={tmp_path}", "frames=60", "wandb=false", "progress=false",
+                                          "rl.eval_episodes=2"])
+    m = train_mod._main(cfg)
+    assert m["status"] == "done" and m["frames"] == 60 and m["horizon"] == 30 and m["policy"] == "bt"
+    assert (tmp_path / "train.csv").exists() and (tmp_path / "checkpoint.pt").exists()
+    ckpt = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    assert ckpt["config"]["rl"]["batch_size"] == 32 and ckpt["layout"]["num_blocks"] == 4

@@ -12,7 +12,7 @@ defaults:
 frames: ${scale.rl.frames}   # env steps to train for (a list: per object count 1/2/3)
 resume: false                # continue out/checkpoint.pt exactly
 progress: true
-threads: null                # torch intra-op threads (null: torch default)
+threads: 1                   # torch intra-op threads (null: torch default); small nets + a shared CPU run best on 1
 
 rl:
   # --- sizes (scale=...) ---

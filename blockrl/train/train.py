@@ -48,8 +48,10 @@ def per_objects(value, num_objects: int, name: str):
     return value
 
 
-def horizon_for(rl_cfg, num_objects: int) -> int:
+def horizon_for(rl_cfg, num_objects: int, env_horizon=None) -> int:
+    """``rl.horizon``, else the env config's ``horizon``, else ECRL's 30/50/100 steps for 1/2/3 objects."""
     h = rl_cfg.get("horizon")
+    h = env_horizon if h is None else h
     if h is None:
         if num_objects not in ECRL_HORIZON:
             raise ValueError(f"no ECRL horizon for {num_objects} objects; set rl.horizon=T")
@@ -223,7 +225,7 @@ class Trainer:
         self.layout = self.encoder.layout
         env_cfg = dict(cfg["env"])
         self.num_objects = int(env_cfg.get("num_objects", 1))
-        self.T = horizon_for(rl, self.num_objects)
+        self.T = horizon_for(rl, self.num_objects, env_cfg.get("horizon"))
         self.num_envs = int(rl["num_envs"])
         self.frames = int(per_objects(cfg["frames"], self.num_objects, "frames"))
         self.radius = float(rl.get("success_radius", 0.04))
@@ -386,6 +388,9 @@ class Trainer:
                 torch.set_num_threads(threads)
                 t0 = time.time()
                 self.buffer.extend(data)
+                # reset_at_each_iter: the collector drops in-flight episodes (an env that ended early restarted
+                # mid-batch), so must the episode assembler, or the next batch would continue them
+                self.buffer.assembler.reset()
                 n_frames = data.numel()
                 done = data["next", "done"].squeeze(-1)
                 finished = int(done.sum())
