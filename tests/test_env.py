@@ -281,3 +281,30 @@ def test_blockrl_render_writes_png_and_metrics(tmp_path):
     ep = metrics["episodes"][0]
     assert ep["split"] == "ood" and len(ep["cameras"]) == 2
     assert ep["objects"][0]["color"] in ("pink", "lime", "navy", "teal", "olive", "maroon")
+
+
+def test_env_config_instantiates_with_the_documented_defaults():
+    import inspect
+    from pathlib import Path
+
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    import blockrl.envs.attributes as A
+
+    cfg = OmegaConf.load(Path(blockrl.__file__).parent / "conf" / "env" / "franka_push.yaml")
+    cfg.seed = 1
+    assert cfg._target_ == "blockrl.envs.FrankaPushEnv"
+    assert [tuple(p) for p in cfg.heldout_pairs] == list(A.DEFAULT_HELDOUT_PAIRS)
+    params = inspect.signature(FrankaPushEnv.__init__).parameters
+    for key, value in OmegaConf.to_container(cfg).items():
+        if key in ("_target_", "seed", "camera_sampler", "heldout_pairs"):
+            continue
+        assert key in params, key
+        default = params[key].default
+        if isinstance(default, tuple):
+            default = list(default)
+        assert value == default, (key, value, default)
+    env = instantiate(cfg, render=False)
+    assert env.reset()["object_pos"].shape == (2, 3)
+    env.close()
