@@ -57,10 +57,10 @@ class Franka3DGenerator:
         workspace_low: Sequence[float] = (-0.24, -0.28, 0.02),
         workspace_high: Sequence[float] = (0.2, 0.28, 0.35),
         joint_noise: float = 0.6,
-        camera_target: Sequence[float] = (-0.1, 0.0, 0.1),
+        camera_target: Sequence[float] = (-0.08, 0.0, 0.0),
         azimuth: Sequence[float] = (-90.0, 90.0),
         elevation: Sequence[float] = (20.0, 60.0),
-        radius: Sequence[float] = (0.85, 1.15),
+        radius: Sequence[float] = (0.9, 1.2),
         fovy: float = 45.0,
         fixed_views: Sequence[str] = ("front", "left", "right"),
     ) -> None:

@@ -17,9 +17,9 @@ action_scale: 0.125     # metres per unit action, as the push task
 workspace_low: [-0.24, -0.28, 0.02]   # the pusher tip's box (metres)
 workspace_high: [0.2, 0.28, 0.35]
 joint_noise: 0.6
-camera_target: [-0.1, 0.0, 0.1]
+camera_target: [-0.08, 0.0, 0.0]   # as the RL fixed cameras, so they lie inside the training distribution
 azimuth: [-90.0, 90.0]  # front hemisphere
 elevation: [20.0, 60.0]
-radius: [0.85, 1.15]
+radius: [0.9, 1.2]
 fovy: 45.0
 fixed_views: [front, left, right]  # also store the RL cameras (2D baselines); [] to skip

@@ -6,7 +6,7 @@ policy:  # blockrl.policies (conf/policy/*.yaml)
   mlp_hidden: 64
   head_layers: 2
 dataset:  # blockrl.data (conf/dataset/*.yaml): scenes per part, image size, views per scene
-  image_size: 32
+  image_size: 64
   chunk_size: 16
   franka3d: {num_train: 24, num_test: 8, num_views: 6}
   clevr3d: {num_train: 24, num_test: 8, num_views: 6}
