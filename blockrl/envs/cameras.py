@@ -112,14 +112,14 @@ class HemisphereSampler:
 # left (+y), "right" on its right (-y); azimuth/elevation as in HemisphereSampler.
 TABLE_TARGET = (0.0, 0.0, 0.0)
 FIXED_CAMERA_SPECS: dict[str, tuple[float, float, float]] = {  # name -> (azimuth, elevation, radius)
-    "front": (0.0, 45.0, 0.95),
-    "left": (60.0, 35.0, 0.95),
-    "right": (-60.0, 35.0, 0.95),
+    "front": (0.0, 50.0, 1.0),
+    "left": (75.0, 40.0, 0.95),
+    "right": (-75.0, 40.0, 0.95),
 }
 FIXED_CAMERA_TARGETS: dict[str, tuple[float, float, float]] = {
     "front": (-0.1, 0.0, 0.05),
-    "left": (-0.1, 0.0, 0.05),
-    "right": (-0.1, 0.0, 0.05),
+    "left": (-0.05, 0.0, 0.05),
+    "right": (-0.05, 0.0, 0.05),
 }
 
 
