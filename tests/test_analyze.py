@@ -165,7 +165,7 @@ def test_oracle_analysis_exact_numbers_and_checkpoint(tmp_path, spheres):
     m = analyze.run_analysis(cfg, model=oracle)
     assert m["novel_views"] == [2, 3, 4] and m["multi_view"]["num_scenes"] == 12
     assert m["psnr"] == pytest.approx(40.0, abs=1e-3)
-    assert m["fg_ari"] == pytest.approx(1.0)
+    assert m["fg_ari"] == pytest.approx(1.0) and m["multi_view"]["fg_ari_objects"] == pytest.approx(1.0)
     assert m["multi_view"]["mean_match_iou"] == pytest.approx(1.0) and m["multi_view"]["match_overlap_frac"] == 1.0
     assert m["table7"]["single_view"]["fg_ari"] == pytest.approx(1.0)
     assert m["D"] > 0.75 and m["C"] > 0.75 and m["I"] > 0.6
@@ -293,3 +293,16 @@ def test_display_ids_share_colours_with_ground_truth():
     assert analyze.display_ids(lay, [4, 2], with_roles=True).tolist() == [0, 1, 3, 4, 2, 5]
     # without roles (OSRT) the nominal background/agent slots are just unmatched slots
     assert analyze.display_ids(lay, [0, 5], with_roles=False).tolist() == [2, 4, 5, 6, 7, 3]
+
+
+def test_object_crop_uses_slot_mask_else_object_mask():
+    views = torch.ones(2, 16, 16, 3)
+    views[1, 4:8, 4:8] = torch.tensor([1.0, 0.0, 0.0])  # a red object in view 1
+    obj = torch.zeros(2, 16, 16, dtype=torch.bool)
+    obj[1, 4:8, 4:8] = True
+    weight = torch.zeros(2, 16, 16)
+    crop = analyze._object_crop(views, weight, torch.zeros_like(obj), obj, 8)  # slot owns nothing: object crop
+    assert crop.shape == (8, 8, 3) and tuple(crop[4, 4]) == (255, 0, 0)
+    weight[1, 4:8, 4:8] = 1.0
+    crop = analyze._object_crop(views, weight, obj, obj, 8)
+    assert tuple(crop[4, 4]) == (255, 0, 0)

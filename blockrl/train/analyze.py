@@ -5,7 +5,7 @@
 On the first ``num_scenes`` scenes of the dataset's ``part`` it encodes the first ``num_input_views`` views
 (multi-view) and, for Table 7, the first view alone (single-view), renders every *other* view in full and writes:
 
-- ``metrics.json``: PSNR and FG-ARI on the novel views, DCI (D, C, I, the importance matrix), per setting
+- ``metrics.json``: PSNR and FG-ARI on the novel views (``fg_ari_objects``: objects only, agent left out too), DCI (D, C, I, the importance matrix), per setting
   (``multi_view``, ``single_view``), the position blocks and the k-means cluster/factor agreement;
 - ``novel_views.png`` (GT vs prediction, segments), ``decomposition.png`` (per-slot shares), ``block_swaps.png``
   (the block most important for each factor swapped between two objects, re-rendered from novel views; Fig. 3),
@@ -55,6 +55,7 @@ class Collected:
 
     psnr: list[float] = field(default_factory=list)  # per scene
     fg_ari: list[float] = field(default_factory=list)
+    fg_ari_objects: list[float] = field(default_factory=list)  # agent left out too
     codes: list[np.ndarray] = field(default_factory=list)  # per visible object [D]
     factors: list[np.ndarray] = field(default_factory=list)  # [F']
     crops: list[np.ndarray] = field(default_factory=list)  # [c, c, 3] uint8
@@ -66,6 +67,7 @@ class Collected:
         return {
             "psnr": float(np.mean(self.psnr)) if self.psnr else float("nan"),
             "fg_ari": mean_ignoring_nan(torch.tensor(self.fg_ari)) if self.fg_ari else float("nan"),
+            "fg_ari_objects": mean_ignoring_nan(torch.tensor(self.fg_ari_objects)) if self.fg_ari_objects else float("nan"),
             "num_scenes": len(self.psnr),
             "num_objects": len(self.codes),
             "mean_match_iou": float(np.mean(self.iou)) if self.iou else float("nan"),
@@ -120,6 +122,18 @@ def slot_names(model) -> list[str]:
     return names
 
 
+def _object_crop(views, weight, slot_mask, object_mask, size: int) -> np.ndarray:
+    """The object image ``y_n`` of App. B.1: the ground-truth view where the slot owns most rays, weighted by
+    the slot's mixer weights and cropped to its mask; if the slot owns no ray (an untrained or failed slot),
+    the view where the object is most visible, cropped to the object."""
+    area = slot_mask.flatten(1).sum(1)
+    if int(area.max()) > 0:
+        v = int(area.argmax())
+        return crop_to_mask(composite(views[v], weight[v]), slot_mask[v], size)
+    v = int(object_mask.flatten(1).sum(1).argmax())
+    return crop_to_mask(views[v], object_mask[v], size)
+
+
 @torch.no_grad()
 def collect(model, ds, scenes: list[int], batch_size: int, candidates: list[int], keep: int, crop: int,
             device: torch.device, ignore_ids) -> Collected:
@@ -136,6 +150,7 @@ def collect(model, ds, scenes: list[int], batch_size: int, candidates: list[int]
         seg = b["target_seg"]
         out.psnr += psnr(rgb, b["target_rgb"]).tolist()
         out.fg_ari += fg_ari(weights, seg, ignore_ids).tolist()
+        out.fg_ari_objects += fg_ari(weights, seg, sorted({*ignore_ids, 0, 1})).tolist()
         values, names = factor_table(b.cpu())
         out.factor_names = tuple(names)
         k = values.shape[1]
@@ -146,17 +161,16 @@ def collect(model, ds, scenes: list[int], batch_size: int, candidates: list[int]
         gt_v = b["target_rgb"].view(nb, t, h, w, 3).cpu()
         w_v = weights.view(nb, t, h, w, -1).cpu()
         arg_v = w_v.argmax(-1)
+        seg_v = seg.view(nb, t, h, w).cpu()
         for i in range(nb):
             for o in range(k):
                 if not match.visible[i, o]:
                     continue
                 s = int(match.slot_index[i, o])
-                area = (arg_v[i] == s).flatten(1).sum(1)
-                view = int(area.argmax())
                 out.codes.append(matched[i, o].numpy())
                 out.factors.append(values[i, o].numpy())
                 out.iou.append(float(match.iou[i, o]))
-                out.crops.append(crop_to_mask(composite(gt_v[i, view], w_v[i, view, ..., s]), arg_v[i, view] == s, crop))
+                out.crops.append(_object_crop(gt_v[i], w_v[i, ..., s], arg_v[i] == s, seg_v[i] == 2 + o, crop))
             if len(out.figures) < keep:
                 out.figures.append({
                     "scene": int(b["scene_index"][i]),

@@ -73,10 +73,10 @@ def upscale(img, factor: int) -> np.ndarray:
     return img if factor <= 1 else img.repeat(factor, axis=0).repeat(factor, axis=1)
 
 
-def resize(img, size: tuple[int, int]) -> np.ndarray:
-    """Resize to ``(height, width)``."""
+def resize(img, size: tuple[int, int], nearest: bool = False) -> np.ndarray:
+    """Resize to ``(height, width)`` (bilinear, or nearest-neighbour to keep small renders' pixels crisp)."""
     h, w = size
-    return np.asarray(Image.fromarray(to_uint8(img)).resize((w, h), Image.BILINEAR))
+    return np.asarray(Image.fromarray(to_uint8(img)).resize((w, h), Image.NEAREST if nearest else Image.BILINEAR))
 
 
 def crop_to_mask(img, mask, size: int = 32, margin: int = 2) -> np.ndarray:
@@ -86,13 +86,13 @@ def crop_to_mask(img, mask, size: int = 32, margin: int = 2) -> np.ndarray:
     if mask.shape != img.shape[:2]:
         raise ValueError(f"mask {mask.shape} does not match image {img.shape[:2]}")
     if not mask.any():
-        return resize(img, (size, size))
+        return resize(img, (size, size), nearest=True)
     rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
     cy, cx = (rows[0] + rows[-1]) / 2, (cols[0] + cols[-1]) / 2
     half = max(rows[-1] - rows[0], cols[-1] - cols[0]) / 2 + margin + 0.5
     y0, y1 = int(max(0, np.floor(cy - half))), int(min(img.shape[0], np.ceil(cy + half + 1)))
     x0, x1 = int(max(0, np.floor(cx - half))), int(min(img.shape[1], np.ceil(cx + half + 1)))
-    return resize(img[y0:y1, x0:x1], (size, size))
+    return resize(img[y0:y1, x0:x1], (size, size), nearest=True)
 
 
 def _font(size: int = 11):
