@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/data_throughput.py [--scenes 48] [--batches 50] [--datasets franka3d clevr3d]
 
-Generation uses each dataset's config at ``scale=tiny`` and ``scale=small`` (image size and views; the scene count
+Generation uses each dataset's config at ``scale=tiny|small|paper`` (image size and views; the scene count
 is ``--scenes``). ``steady_scenes_per_s`` excludes worker start-up (spawn + imports + scene build), which
 ``scenes_per_s`` includes. Loading reads batches of 8 scenes x 1024 rays with 3 input views (the tiny/small
 pretraining shape) from a dataset generated at that scale's image size. Bytes per scene are exact (from the
@@ -61,7 +61,7 @@ def main() -> None:
     ap.add_argument("--scenes", type=int, default=48, help="train scenes per generation run")
     ap.add_argument("--batches", type=int, default=50)
     ap.add_argument("--datasets", nargs="+", default=["franka3d", "clevr3d"])
-    ap.add_argument("--scales", nargs="+", default=["tiny", "small"])
+    ap.add_argument("--scales", nargs="+", default=["tiny", "small", "paper"])
     args = ap.parse_args()
     torch.set_num_threads(1)
     out: dict = {"scenes": args.scenes, "batch": "8 scenes x 1024 rays, 3 input views", "results": {}}

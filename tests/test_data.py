@@ -294,6 +294,7 @@ def test_blockrl_generate_entry_point(tmp_path):
             saved = json.loads((tmp_path / name / "metrics.json").read_text())
             assert saved["bytes_per_scene"] > 0 and saved["dataset"] == name
             assert (tmp_path / name / "preview.png").stat().st_size > 1000
+            assert (tmp_path / name / "generate.csv").read_text().count("\n") >= 3  # header + a row per chunk
         full = compose("generate", overrides=["scale=paper", "dataset=franka3d", "out=x"])
         assert (full.dataset.num_train, full.dataset.num_test) == (30000, 200)
         full = compose("generate", overrides=["scale=paper", "dataset=clevr3d", "out=x"])

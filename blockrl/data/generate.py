@@ -108,10 +108,12 @@ def generate_dataset(
     overwrite: bool = False,
     max_scenes: int | None = None,
     progress: bool = True,
+    log=None,
 ) -> dict:
     """Generate (or resume) the dataset ``dataset_cfg`` into ``out``; returns counts and timing.
 
     ``max_scenes`` stops after committing that many new scenes (a time-sliced job; rerun to continue).
+    ``log(metrics, step)`` (e.g. ``RunLogger.log``) is called after every committed chunk.
     """
     from omegaconf import DictConfig, OmegaConf
     from tqdm.auto import tqdm
@@ -141,19 +143,29 @@ def generate_dataset(
                    disable=not progress, dynamic_ncols=True)
         buffer: list[dict] = []
         buffer_part, buffer_start = None, 0
+        done = 0
+
+        def commit():
+            writer.write(buffer_part, buffer_start, buffer)
+            if log is not None:
+                elapsed = time.perf_counter() - start
+                log({"part": buffer_part, "committed": buffer_start + len(buffer), "seconds": elapsed,
+                     "scenes_per_s": done / elapsed}, done_before + done)
+
         for (part, index), scene in zip(tasks, results):
             if first is None:
                 first = time.perf_counter() - start  # worker start-up + the first scene
             _check_scene(scene, keys, part, index)
             if buffer and (part != buffer_part or len(buffer) >= chunk_size):
-                writer.write(buffer_part, buffer_start, buffer)
+                commit()
                 buffer = []
             if not buffer:
                 buffer_part, buffer_start = part, index
             buffer.append(scene)
+            done += 1
             bar.update(1)
         if buffer:
-            writer.write(buffer_part, buffer_start, buffer)
+            commit()
         bar.close()
     finally:
         if pool is not None:

@@ -4,7 +4,8 @@
     blockrl-generate dataset=clevr3d scale=small workers=2 out=data/clevr3d-small
 
 Deterministic for a seed, resumable (rerun the same command), refuses a directory holding another config
-unless ``overwrite=true``. Writes ``out/metrics.json`` (counts, timing, bytes per scene) and ``out/preview.png``.
+unless ``overwrite=true``. Writes ``out/metrics.json`` (counts, timing, bytes per scene), ``out/preview.png`` and
+``out/generate.csv`` (one row per committed chunk; also wandb, offline, with ``wandb=true``).
 """
 from __future__ import annotations
 
@@ -15,14 +16,20 @@ from blockrl.data.generate import generate_dataset
 from blockrl.data.preview import save_preview
 from blockrl.data.storage import load_dataset
 from blockrl.utils.io import prepare_out, write_metrics
+from blockrl.utils.logging import RunLogger
 
 
 def run(cfg: DictConfig) -> dict:
     out = prepare_out(cfg.out)
-    metrics = generate_dataset(
-        cfg.dataset, out, seed=int(cfg.seed), workers=int(cfg.workers), chunk_size=int(cfg.chunk_size),
-        overwrite=bool(cfg.overwrite), max_scenes=cfg.max_scenes, progress=bool(cfg.progress),
-    )
+    logger = RunLogger(out, "generate", OmegaConf.to_container(cfg, resolve=True), use_wandb=bool(cfg.wandb),
+                       resume=True)
+    try:
+        metrics = generate_dataset(
+            cfg.dataset, out, seed=int(cfg.seed), workers=int(cfg.workers), chunk_size=int(cfg.chunk_size),
+            overwrite=bool(cfg.overwrite), max_scenes=cfg.max_scenes, progress=bool(cfg.progress), log=logger.log,
+        )
+    finally:
+        logger.close()
     metrics["scale"] = OmegaConf.select(cfg, "scale.name")
     if metrics["complete"] and cfg.preview:
         td = load_dataset(out, "train")
