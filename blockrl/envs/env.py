@@ -113,7 +113,7 @@ class FrankaPushEnv(EnvBase):
         shapes: Sequence[str] = ENV_SHAPES,
         action_scale: float = 0.125,
         control_hz: float = 3.0,
-        physics_timestep: float = 0.004,
+        physics_timestep: float = 0.005,
         z_range: Sequence[float] = (0.02, 0.035),
         x_range: Sequence[float] = (-0.24, 0.20),
         y_range: Sequence[float] = (-0.28, 0.28),

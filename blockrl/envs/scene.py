@@ -99,7 +99,7 @@ class TabletopScene:
         image_size: int = 64,
         shapes: Sequence[str] = ENV_SHAPES,
         max_views: int = 8,
-        timestep: float = 0.004,
+        timestep: float = 0.005,
         actuator_timeconst: float = 0.05,
     ) -> None:
         if num_objects < 0:

@@ -21,7 +21,7 @@ render: true                       # false: state-only env, no pixels and no GL 
 segmentation: true                 # false skips the segmentation render pass (faster pixel RL)
 action_scale: 0.125                # metres per unit action
 control_hz: 3.0                    # ECRL's 3 Hz control
-physics_timestep: 0.004            # sub-steps per control period = 1 / (control_hz * physics_timestep)
+physics_timestep: 0.005            # sub-steps per control period = 1 / (control_hz * physics_timestep)
 z_range: [0.02, 0.035]             # pusher tip height above the table (m)
 x_range: [-0.24, 0.20]             # pusher tip workspace (m)
 y_range: [-0.28, 0.28]
