@@ -240,16 +240,16 @@ def test_osrt_layout_keeps_checkpoint_and_errors(tmp_path, spheres):
 
 
 def test_real_scene_model_end_to_end(tmp_path, spheres):
+    from omegaconf import OmegaConf
+
     from blockrl.encoders.scene_model import build_scene_model
 
     root, _ = spheres
     torch.manual_seed(0)
-    model = build_scene_model(
-        num_slots=5, slot_dim=16, num_agent_slots=1, slot_update="blockslot", num_blocks=4, num_prototypes=4,
-        slot_iters=1, slot_mlp_hidden=16, ray_encoding={"origin_octaves": 2, "dir_octaves": 2},
-        encoder={"conv_blocks": [[8, 16]], "out_dim": 16, "depth": 1, "heads": 2, "dim_head": 8, "mlp_dim": 16},
-        decoder={"depth": 1, "heads": 2, "dim_head": 8, "mlp_dim": 16, "render_hidden": 16}, lambda_bg=1.0,
-    )
+    # encoder=blockslot at scale=tiny, as blockrl-pretrain builds it
+    cfg = OmegaConf.create({"scale": OmegaConf.load(Path(CONF) / "scale" / "tiny.yaml"),
+                            "encoder": OmegaConf.load(Path(CONF) / "encoder" / "blockslot.yaml")})
+    model = build_scene_model(OmegaConf.to_container(cfg, resolve=True)["encoder"])
     ckpt = tmp_path / "checkpoint.pt"
     model.save(ckpt, step=3)
     weights = load_checkpoint(ckpt)["model"]
