@@ -110,6 +110,7 @@ class ClevrScene:
         for i, g in enumerate(self._geom_ids):
             self._seg_lut[g] = OBJECT_ID_OFFSET + i
         self._renderer = mujoco.Renderer(model.ptr, height=height, width=width)
+        self._geom_type = int(mujoco.mjtObj.mjOBJ_GEOM)  # a plain int: comparing arrays with the enum is slow
         self._cameras: list[CameraPose] = []
         self.specs: list[ObjectSpec] = []
 
@@ -184,7 +185,7 @@ class ClevrScene:
             rgb[v] = r.render()
             r.enable_segmentation_rendering()
             ids = r.render()
-            geom = np.where((ids[..., 1] == mujoco.mjtObj.mjOBJ_GEOM) & (ids[..., 0] >= 0), ids[..., 0], -1)
+            geom = np.where((ids[..., 1] == self._geom_type) & (ids[..., 0] >= 0), ids[..., 0], -1)
             seg[v] = self._seg_lut[geom]  # -1 -> last entry = background
         r.disable_segmentation_rendering()
         return rgb, seg
