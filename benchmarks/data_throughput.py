@@ -3,15 +3,18 @@
     .venv/bin/python benchmarks/data_throughput.py [--scenes 48] [--batches 50] [--datasets franka3d clevr3d]
 
 Generation uses each dataset's config at ``scale=tiny|small|paper`` (image size and views; the scene count
-is ``--scenes``). ``steady_scenes_per_s`` excludes worker start-up (spawn + imports + scene build), which
-``scenes_per_s`` includes. Loading reads batches of 8 scenes x 1024 rays with 3 input views (the tiny/small
-pretraining shape) from a dataset generated at that scale's image size. Bytes per scene are exact (from the
-keys) for every scale. Prints one JSON object.
+is ``--scenes``): ``steady_scenes_per_s`` times rendering once every worker has started (what a long run
+sees); ``end_to_end_scenes_per_s`` is a full ``generate_dataset`` run including worker start-up (spawn, imports,
+scene build: ``startup_seconds``), checks and writes. Loading reads batches of 8 scenes x 1024 rays with 3
+input views from the dataset generated at that scale's image size, in-process (``workers0``) and through one
+DataLoader worker (``workers1``). Bytes per scene are exact (from the keys) for every scale. One JSON object.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing as mp
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -21,7 +24,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from blockrl.data.generate import build_generator, generate_dataset
+from blockrl.data.generate import _init_worker, _worker_sample, build_generator, full_config, generate_dataset, sample_scene
 from blockrl.data.loader import make_loader
 
 CONF = Path(blockrl.__file__).parent / "conf"
@@ -39,6 +42,33 @@ def dataset_cfg(name: str, scale: str, num_scenes: int | None = None) -> dict:
 def bytes_per_scene(cfg: dict) -> int:
     gen = build_generator(cfg)
     return int(sum(torch.Size(s).numel() * torch.empty((), dtype=d).element_size() for s, d in gen.keys().values()))
+
+
+def _pid_after_sample(task):
+    _worker_sample(task)
+    return os.getpid()
+
+
+def steady_rate(cfg: dict, workers: int, n: int) -> float:
+    """Scenes/s once every worker has started and built its scene (what a long run sees)."""
+    tasks = [("train", i) for i in range(n)]
+    if workers == 1:
+        gen = build_generator(cfg)
+        sample_scene(gen, 0, "train", n)  # warm-up: builds the scene and the GL context
+        t = time.perf_counter()
+        for p, i in tasks:
+            sample_scene(gen, 0, p, i)
+        dt = time.perf_counter() - t
+        gen.close()
+        return n / dt
+    with mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(full_config(cfg), 0)) as pool:
+        pids: set[int] = set()
+        while len(pids) < workers:  # until every worker has rendered a scene
+            pids |= set(pool.map(_pid_after_sample, [("test", i) for i in range(2 * workers)], chunksize=1))
+        t = time.perf_counter()
+        for _ in pool.imap(_worker_sample, tasks, chunksize=1):
+            pass
+        return n / (time.perf_counter() - t)
 
 
 def load_rate(root: Path, batches: int, num_workers: int) -> float:
@@ -74,7 +104,11 @@ def main() -> None:
                 for workers in (1, 2):
                     root = Path(tmp) / f"{name}-{scale}-w{workers}"
                     m = generate_dataset(cfg, root, workers=workers, progress=False)
-                    r[f"workers{workers}"] = {k: m[k] for k in ("scenes_per_s", "steady_scenes_per_s", "first_scene_seconds")}
+                    r[f"workers{workers}"] = {
+                        "end_to_end_scenes_per_s": m["scenes_per_s"],  # incl. start-up, checks, writes
+                        "startup_seconds": m["first_scene_seconds"],
+                        "steady_scenes_per_s": steady_rate(cfg, workers, args.scenes),
+                    }
                 for nw in (0, 1):
                     r[f"load_batches_per_s_workers{nw}"] = load_rate(Path(tmp) / f"{name}-{scale}-w1", args.batches, nw)
                 res[scale] = r
