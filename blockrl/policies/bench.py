@@ -101,12 +101,12 @@ def update_throughput(
         step(i)
     if device.startswith("cuda"):
         torch.cuda.synchronize()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for i in range(num_updates):
         step(i)
     if device.startswith("cuda"):
         torch.cuda.synchronize()
-    dt = time.perf_counter() - t0
+    dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     n_actor = sum(p.numel() for p in factory.make_actor(layout).parameters())
     n_critic = sum(p.numel() for p in factory.make_critic(layout).parameters())
     return {
@@ -123,7 +123,19 @@ def update_throughput(
         "critic_params": n_critic,
         "updates_per_s": num_updates / dt,
         "ms_per_update": 1000 * dt / num_updates,
+        # CPU seconds of this process per update: robust to other jobs sharing the cores (wall time is not)
+        "cpu_s_per_update": cpu / num_updates,
+        "load_avg_1min": _load_avg(),
     }
+
+
+def _load_avg() -> float | None:
+    try:
+        import os
+
+        return os.getloadavg()[0]
+    except (OSError, AttributeError):
+        return None
 
 
 SCALES = {  # conf/scale/*.yaml policy sections

@@ -47,7 +47,12 @@ class MultiHeadAttention(nn.Module):
         h = self.num_heads
         q = self.q(x).unflatten(-1, (h, -1)).transpose(-3, -2)  # [..., h, T, e]
         k, v = self.kv(c).unflatten(-1, (2 * h, -1)).transpose(-3, -2).chunk(2, dim=-3)
-        y = F.scaled_dot_product_attention(q, k, v)
+        if q.dim() != 4:  # SDPA's fused CPU kernel takes [B, h, T, e]; other ranks fall back to a slow path
+            lead = q.shape[:-3]
+            y = F.scaled_dot_product_attention(q.flatten(0, -4), k.flatten(0, -4), v.flatten(0, -4))
+            y = y.unflatten(0, lead)
+        else:
+            y = F.scaled_dot_product_attention(q, k, v)
         return self.out(y.transpose(-3, -2).flatten(-2))
 
 
