@@ -120,3 +120,21 @@ def test_ddp_two_ranks_gloo_keep_identical_weights(tmp_path):
     torch.manual_seed(0)
     init = pretrain.build_scene_model(cfg_for(tmp_path).encoder)
     assert pretrain.weights_digest(init) != metrics["weights_digest_per_rank"][0]
+
+
+def test_pretrain_on_generated_clevr3d_without_agent_slot(tmp_path):
+    """The real loader path (blockrl.data MultiViewDataset) with an agent-less layout (clevr3d)."""
+    from blockrl.data.generate import generate_dataset
+
+    data = tmp_path / "clevr"
+    generate_dataset(dict(_target_="blockrl.data.clevr3d.Clevr3DGenerator", num_train=4, num_test=2, height=16,
+                          width=16, num_views=4), data, seed=0, workers=1, chunk_size=4, progress=False)
+    out = tmp_path / "enc"
+    over = [f"out={out}", f"data={data}", "wandb=false", "progress=false", "threads=1", "amp=none", "steps=3",
+            "batch_size=2", "rays_per_scene=32", "eval_every=0", "eval_scenes=2", "num_input_views=2",
+            "encoder.num_agent_slots=0", "encoder.num_slots=4"]
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        metrics = pretrain.run(compose("pretrain", overrides=over))
+    assert metrics["status"] == "finished" and not metrics["layout"]["agent"]
+    assert metrics["eval_scenes"] == 2 and metrics["eval_psnr"] > 0
+    assert load_scene_model(out / "checkpoint.pt").layout.objects == (1, 2, 3)
