@@ -281,6 +281,7 @@ class Trainer:
     # -------------------------------------------------------------- checkpoints
     def state_dict(self) -> dict:
         return {
+            "actor": self.actor.state_dict(),  # the policy alone, for blockrl-eval
             "loss": self.loss.state_dict(), "actor_optim": self.actor_optim.state_dict(),
             "critic_optim": self.critic_optim.state_dict(), "state": dict(self.state), "rng": {
                 "torch": torch.get_rng_state()},
@@ -431,6 +432,11 @@ class Trainer:
                 if (ckpt_every > 0 and f // ckpt_every > (f - n_frames) // ckpt_every) or f >= self.frames:
                     self.save()
                 bar.update(n_frames)
+                stop = self._should_stop(row)
+                if stop:
+                    if not (self.out / "checkpoint.pt").exists() or self._checkpoint_frame() != f:
+                        self.save()
+                    return self._finish(write_metrics, status=stop)
                 if f >= self.frames:
                     break
         except FloatingPointError as e:
@@ -447,6 +453,16 @@ class Trainer:
                 self.eval_env = None
             torch.set_num_threads(threads)
         return self._finish(write_metrics, status="done")
+
+    def _should_stop(self, row: dict) -> str | None:
+        """``rl.stop_success``: stop once an evaluation reaches it; ``rl.max_minutes``: a wall-clock budget."""
+        target = self.rl.get("stop_success")
+        if target is not None and row.get("eval/success_rate", -1.0) >= float(target):
+            return f"reached eval success {row['eval/success_rate']:.3f} >= {float(target)}"
+        limit = self.rl.get("max_minutes")
+        if limit is not None and self.state["elapsed_s"] / 60 >= float(limit):
+            return f"time limit ({float(limit)} min)"
+        return None
 
     def _iter_seed(self, iteration: int) -> int:
         return self.seed * 1_000_003 + 1009 * int(iteration)
