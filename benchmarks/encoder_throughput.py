@@ -251,7 +251,8 @@ def _spawn(name: str, reps: int, threads: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--reps", type=int, default=3)
-    ap.add_argument("--threads", type=int, default=min(2, os.cpu_count() or 1))
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch threads (1: CPU time per step is meaningful even when other jobs share the cores)")
     ap.add_argument("--worker", choices=sorted(WORKERS))
     ap.add_argument("--only", nargs="*", choices=sorted(WORKERS), help="run only these parts")
     a = ap.parse_args()

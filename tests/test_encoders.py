@@ -16,7 +16,7 @@ from blockrl.encoders.synthetic import SyntheticScenes
 from pathlib import Path
 
 CONF = str(Path(blockrl.__file__).parent / "conf")
-ENCODERS = ["osrt", "blockslot", "blockslot_vanilla", "blockslot_allblock"]
+ENCODERS = ["osrt", "blockslot", "blockslot_vanilla", "blockslot_allblock", "setlatent"]
 
 torch.set_num_threads(1)
 
@@ -251,3 +251,18 @@ def test_bad_config_and_inputs_raise_clearly():
         m.render(torch.randn(1, 5, 16), torch.zeros(1, 4, 3), torch.zeros(1, 5, 3))
     with pytest.raises(ValueError):
         SlotLayout(num_slots=3, slot_dim=16, background=(0,), agent=(0,))
+
+
+def test_setlatent_baseline_has_no_slot_competition():
+    from blockrl.encoders.slot_attention import SlotAttention
+
+    torch.manual_seed(0)
+    x = torch.randn(2, 30, 12)
+    comp = SlotAttention(4, 8, 12, iters=1, competition=True)
+    plain = SlotAttention(4, 8, 12, iters=1, competition=False)
+    plain.load_state_dict(comp.state_dict())
+    _, a_comp = comp(x, return_attn=True)
+    _, a_plain = plain(x, return_attn=True)
+    torch.testing.assert_close(a_comp.sum(1), torch.ones(2, 30), atol=1e-5, rtol=0)  # slots share each token
+    torch.testing.assert_close(a_plain.sum(-1), torch.ones(2, 4))  # each latent averages over tokens
+    assert not torch.allclose(a_comp.sum(1), a_plain.sum(1))

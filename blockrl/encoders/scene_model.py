@@ -3,7 +3,8 @@
 One class covers ``encoder=osrt`` (``slot_update="vanilla"``, no mask losses), ``encoder=blockslot``
 (``slot_update="blockslot"``: Eq. 6/7 updates, mask losses Eq. 4/5) and the App. B.4 ablations
 (``slot_update="vanilla"`` with mask losses; ``slot_update="all_blockslot"``; ``num_blocks``, ``num_prototypes``,
-``lambda_bg``/``lambda_agent``). The constructor's keyword arguments are the whole model config: they are what
+``lambda_bg``/``lambda_agent``) and a non-object-centric baseline (``encoder=setlatent``: ``slot_competition=False``,
+a set of latents by plain cross-attention, no slot competition). The constructor's keyword arguments are the whole model config: they are what
 a checkpoint stores and what :func:`build_scene_model` accepts.
 """
 from __future__ import annotations
@@ -32,7 +33,7 @@ class SceneModel(nn.Module):
                  slot_update: str = "vanilla", num_blocks: int | None = None, num_prototypes: int = 16,
                  slot_iters: int = 3, slot_mlp_hidden: int = 128, ray_encoding: dict | None = None,
                  encoder: dict | None = None, decoder: dict | None = None, lambda_bg: float = 0.0,
-                 lambda_agent: float = 0.0, render_chunk: int = 8192) -> None:
+                 lambda_agent: float = 0.0, render_chunk: int = 8192, slot_competition: bool = True) -> None:
         super().__init__()
         self._config = _plain({k: v for k, v in locals().items() if k in _ARGS})
         if slot_update not in SLOT_UPDATES:
@@ -52,7 +53,7 @@ class SceneModel(nn.Module):
             update = BlockSlotUpdate(num_slots, slot_dim, num_special, num_blocks, num_prototypes, slot_mlp_hidden,
                                      mode="mixed" if slot_update == "blockslot" else "all_block")
         self.slot_attention = SlotAttention(num_slots, slot_dim, self.encoder.out_dim, slot_iters,
-                                            slot_mlp_hidden, update=update)
+                                            slot_mlp_hidden, update=update, competition=bool(slot_competition))
         self.decoder = SlotMixerDecoder(slot_dim, ray_encoding=ray_encoding, **dict(decoder or {}))
         self.lambda_bg, self.lambda_agent = float(lambda_bg), float(lambda_agent)
         self.render_chunk = int(render_chunk)

@@ -1,5 +1,9 @@
 """Slot attention (Locatello et al. 2020) with learned initial slots, as OSRT uses it.
 
+``competition=False`` turns it into plain iterated cross-attention (softmax over tokens instead of over slots):
+the latents then have no reason to bind to separate objects. That is the non-object-centric baseline
+(``encoder=setlatent``): the same encoder, decoder and budget, without the inductive bias.
+
 All N slots compete for input tokens in one softmax over slots; each slot's update is the attention-weighted
 mean of the values. How slots are updated from that readout is a pluggable ``update`` module: the shared GRU +
 MLP of vanilla slot attention (:class:`VanillaUpdate`, OSRT) or the role-aware block update of
@@ -30,7 +34,7 @@ class SlotAttention(nn.Module):
     """``inputs [B, L, C] -> slots [B, N, D]`` after ``iters`` rounds of competitive attention."""
 
     def __init__(self, num_slots: int, slot_dim: int, input_dim: int, iters: int = 3, mlp_hidden: int = 128,
-                 update: nn.Module | None = None, eps: float = 1e-8) -> None:
+                 update: nn.Module | None = None, eps: float = 1e-8, competition: bool = True) -> None:
         super().__init__()
         if num_slots < 1 or slot_dim < 1 or iters < 1:
             raise ValueError(f"need num_slots, slot_dim, iters >= 1; got {num_slots}, {slot_dim}, {iters}")
@@ -43,6 +47,7 @@ class SlotAttention(nn.Module):
         self.to_q = nn.Linear(slot_dim, slot_dim, bias=False)
         self.update = update if update is not None else VanillaUpdate(slot_dim, mlp_hidden)
         self.scale = slot_dim ** -0.5
+        self.competition = competition
 
     def forward(self, inputs: torch.Tensor, init: torch.Tensor | None = None,
                 return_attn: bool = False):
@@ -57,8 +62,11 @@ class SlotAttention(nn.Module):
         for _ in range(self.iters):
             q = self.to_q(self.norm_slots(slots)) * self.scale
             logits = torch.einsum("bnd,bld->bnl", q, k)
-            attn = logits.softmax(dim=1) + self.eps  # slots compete for each token
-            weights = attn / attn.sum(dim=-1, keepdim=True)  # weighted mean over tokens
+            if self.competition:
+                attn = logits.softmax(dim=1) + self.eps  # slots compete for each token
+                weights = attn / attn.sum(dim=-1, keepdim=True)  # weighted mean over tokens
+            else:  # plain cross-attention (softmax over tokens): a set latent, not object-centric
+                attn = weights = logits.softmax(dim=-1)
             updates = torch.einsum("bnl,bld->bnd", weights, v)
             slots = self.update(slots, updates)
         return (slots, attn) if return_attn else slots
