@@ -1,0 +1,135 @@
+"""RL throughput: TD3 updates/s (EIT, BT), HER sampling time, collection steps/s through the image encoder;
+prints ONE JSON object.
+
+    .venv/bin/python benchmarks/rl_throughput.py [--batch-size 512] [--num-objects 2] [--scale small]
+
+- ``updates``: one ``blockrl-train`` gradient step (``Trainer.update``: HER sample from a filled buffer of
+  ``encoder=state`` latents, critic step on both twins, actor step + soft target update every 2nd step) at
+  ``--batch-size``, actor + critic of each policy at ``--scale`` sizes; ``cpu_s_per_update`` is the process's
+  CPU time, robust to other jobs sharing the machine (wall-clock rates are not).
+- ``her_sample``: ``HERReplayBuffer.sample(batch)`` alone (ms per batch).
+- ``collection``: env steps/s of ``Collector`` over ``SerialEnv(n)`` of the rendering ``FrankaPushEnv`` (3 views)
+  with the frozen image encoder (a randomly initialised block-slot SceneModel at ``--encoder-scale``) as the
+  ``EncoderTransform``, the EIT actor with exploration noise as the policy; and the same env without encoder.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+import warnings
+
+import blockrl  # noqa: F401  (MUJOCO_GL, import order)
+import torch
+
+
+def _compose(overrides):
+    from pathlib import Path
+
+    from hydra import compose, initialize_config_dir
+
+    import blockrl.train.train as train_mod
+
+    conf = str(Path(train_mod.__file__).parents[1] / "conf")
+    with initialize_config_dir(config_dir=conf, version_base="1.3"):
+        return compose("train", overrides=overrides)
+
+
+def _timed(fn, n):
+    t, c = time.perf_counter(), time.process_time()
+    for _ in range(n):
+        fn()
+    return (time.perf_counter() - t) / n, (time.process_time() - c) / n
+
+
+def update_rates(policy, args) -> dict:
+    from omegaconf import OmegaConf
+
+    from blockrl.train.train import Trainer
+
+    cfg = OmegaConf.to_container(_compose([
+        "encoder=state", f"policy={policy}", f"env.num_objects={args.num_objects}", f"scale={args.scale}",
+        "out=/tmp/blockrl-rl-throughput", f"rl.batch_size={args.batch_size}", "rl.num_envs=4", "wandb=false"]),
+        resolve=True)
+    tr = Trainer(cfg, "/tmp/blockrl-rl-throughput")
+    while tr.buffer.num_episodes < 16:  # random-action episodes fill the buffer
+        tr.buffer.extend(tr.env.rollout(tr.T, break_when_any_done=False))
+        tr.buffer.assembler.reset()
+    tr.update()
+    wall, cpu = _timed(tr.update, args.updates)
+    s_wall, s_cpu = _timed(lambda: tr.buffer.sample(args.batch_size), 20)
+    tr.env.close()
+    return {"policy": policy, "updates_per_s": 1 / wall, "ms_per_update": 1000 * wall,
+            "cpu_s_per_update": cpu, "her_sample_ms": 1000 * s_wall, "her_sample_cpu_ms": 1000 * s_cpu,
+            "actor_params": sum(p.numel() for p in tr.actor.parameters()),
+            "slots": [tr.layout.num_slots, tr.layout.slot_dim]}
+
+
+def collection_rates(args) -> dict:
+    from omegaconf import OmegaConf
+    from torchrl.collectors import Collector
+    from torchrl.envs import SerialEnv, StepCounter, TransformedEnv
+
+    from blockrl.encoders.scene_model import build_scene_model
+    from blockrl.policies import get_policy
+    from blockrl.train.train import ExplorationPolicy, make_env
+
+    cfg = _compose(["encoder=blockslot", f"scale={args.encoder_scale}", f"env.num_objects={args.num_objects}",
+                    "policy=eit", "out=/tmp/blockrl-rl-throughput"])
+    enc = build_scene_model(OmegaConf.to_container(cfg.encoder, resolve=True)).eval()
+    env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
+    env_cfg["segmentation"] = False
+    T, n = 10, args.envs
+    env = make_env(env_cfg, enc, num_envs=n, horizon=T, seed=0)
+    actor = get_policy(OmegaConf.to_container(cfg.policy, resolve=True)).make_actor(enc.layout)
+    col = Collector(env, ExplorationPolicy(actor), frames_per_batch=n * T, total_frames=n * T * (args.iters + 1),
+                    reset_at_each_iter=True, auto_register_policy_transforms=False)
+    it = iter(col)
+    next(it)  # warm-up
+    t, c = time.perf_counter(), time.process_time()
+    frames = sum(next(it).numel() for _ in range(args.iters))
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
+    col.shutdown()
+
+    from hydra.utils import instantiate
+
+    def one():
+        return TransformedEnv(instantiate({**env_cfg, "seed": 0}), StepCounter(T))
+
+    raw = SerialEnv(n, [one] * n)
+    raw.rollout(2, break_when_any_done=False)
+    t, c = time.perf_counter(), time.process_time()
+    raw.rollout(T * args.iters, break_when_any_done=False)
+    rw, rc = time.perf_counter() - t, time.process_time() - c
+    raw.close()
+    return {"envs": n, "views": 3, "image_size": env_cfg["image_size"], "encoder_scale": args.encoder_scale,
+            "steps_per_s": frames / wall, "steps_per_cpu_s": frames / cpu,
+            "env_only_steps_per_s": n * T * args.iters / rw, "env_only_steps_per_cpu_s": n * T * args.iters / rc}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch-size", type=int, default=512)
+    ap.add_argument("--num-objects", type=int, default=2)
+    ap.add_argument("--scale", default="paper", help="policy sizes (conf/scale)")
+    ap.add_argument("--encoder-scale", default="tiny", help="SceneModel sizes for the collection benchmark")
+    ap.add_argument("--updates", type=int, default=10)
+    ap.add_argument("--envs", type=int, default=2)
+    ap.add_argument("--iters", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--skip-collection", action="store_true")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    warnings.simplefilter("ignore")
+    out = {"benchmark": "rl_throughput", "batch_size": args.batch_size, "num_objects": args.num_objects,
+           "policy_scale": args.scale, "torch_threads": args.threads,
+           "load_avg_1min": os.getloadavg()[0], "updates": [update_rates(p, args) for p in ("eit", "bt")]}
+    if not args.skip_collection:
+        out["collection"] = collection_rates(args)
+    out["load_avg_1min_end"] = os.getloadavg()[0]
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
