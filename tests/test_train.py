@@ -188,3 +188,20 @@ def test_cli_config_runs_on_the_real_state_env(tmp_path):
     assert (tmp_path / "train.csv").exists() and (tmp_path / "checkpoint.pt").exists()
     ckpt = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
     assert ckpt["config"]["rl"]["batch_size"] == 32 and ckpt["layout"]["num_blocks"] == 4
+
+
+@pytest.mark.parametrize("name,encoder,policy,k", [
+    ("state_eit", "StateEncoder", "EITPolicy", 1), ("state_bt", "StateEncoder", "BTPolicy", 1),
+    ("ours_bt", "build_scene_model", "BTPolicy", 2), ("ours_eit", "build_scene_model", "EITPolicy", 2),
+    ("osrt_eit", "build_scene_model", "EITPolicy", 2), ("setlatent_mlp", "build_scene_model", "MLPPolicy", 2)])
+def test_experiment_presets_compose(name, encoder, policy, k):
+    from hydra import compose, initialize_config_dir
+
+    import blockrl.train.train as train_mod
+
+    conf = str(__import__("pathlib").Path(train_mod.__file__).parents[1] / "conf")
+    with initialize_config_dir(config_dir=conf, version_base="1.3"):
+        cfg = compose("train", overrides=[f"experiment={name}", "out=/tmp/unused", "scale=paper"])
+    assert cfg.encoder._target_.endswith(encoder) and cfg.policy._target_.endswith(policy)
+    assert cfg.env.num_objects == k and cfg.rl.batch_size == 512 and cfg.rl.num_envs == 16  # Table 6
+    assert cfg.rl.lr == 5e-4 and cfg.rl.gamma == 0.98 and cfg.rl.tau == 0.05 and cfg.rl.her_ratio == 0.3

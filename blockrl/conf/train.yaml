@@ -8,6 +8,7 @@ defaults:
   - encoder: state
   - policy: bt
   - _self_
+  - experiment: null         # a paper row preset (conf/experiment/*.yaml), e.g. experiment=ours_bt
 
 frames: ${scale.rl.frames}   # env steps to train for (a list: per object count 1/2/3)
 resume: false                # continue out/checkpoint.pt exactly
