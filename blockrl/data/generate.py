@@ -19,7 +19,7 @@ from typing import Mapping
 import numpy as np
 
 from blockrl.data.sampling import scene_rng
-from blockrl.data.storage import PARTS, DatasetError, DatasetWriter
+from blockrl.data.storage import PARTS, DatasetError, DatasetWriter, generation_lock
 
 
 def build_generator(cfg: Mapping):
@@ -113,14 +113,19 @@ def generate_dataset(
     """Generate (or resume) the dataset ``dataset_cfg`` into ``out``; returns counts and timing.
 
     ``max_scenes`` stops after committing that many new scenes (a time-sliced job; rerun to continue).
-    ``log(metrics, step)`` (e.g. ``RunLogger.log``) is called after every committed chunk.
+    ``log(metrics, step)`` (e.g. ``RunLogger.log``) is called after every committed chunk. Holds the
+    directory's generation lock (:func:`blockrl.data.storage.generation_lock`) while it writes.
     """
-    from omegaconf import DictConfig, OmegaConf
-    from tqdm.auto import tqdm
-
     cfg = full_config(dataset_cfg)
     if workers < 1 or chunk_size < 1:
         raise ValueError(f"workers and chunk_size must be >= 1, got workers={workers}, chunk_size={chunk_size}")
+    with generation_lock(out):
+        return _generate(cfg, out, seed, workers, chunk_size, overwrite, max_scenes, progress, log)
+
+
+def _generate(cfg, out, seed, workers, chunk_size, overwrite, max_scenes, progress, log) -> dict:
+    from tqdm.auto import tqdm
+
     generator = build_generator(cfg)
     keys, counts = generator.keys(), generator.counts()
     manifest = {"dataset": generator.name, "config": {"dataset": cfg, "seed": int(seed)},
