@@ -6,7 +6,7 @@
   config (3 input views 64x64, batch 8, 1024 target rays/scene, 5 slots of 64, 15+15 octaves, conv stem
   183->96->192 | 192->192->384 | 384->384->768 + 1x1 to 768, 2 transformer layers 12x64 / MLP 1536, decoder with
   2 cross-attention layers on 180-dim queries, mixer/render width 64), with every lever on; ``naive_reference_step_ms``
-  the same config with every lever off (one fused first conv, NCHW, fp32, broadcast mixer), measured in the same
+  the same config with every lever off (one fused first conv, NCHW, fp32, broadcast mixer, for-each Adam), measured in the same
   process, interleaved, so both see the same machine load. ``levers`` adds the levers one at a time. Each is
   given as wall time and as process CPU time (``*_cpu_ms``): with ``--threads 1`` the CPU time is what the step
   costs regardless of other jobs sharing the cores; wall time on a busy machine is inflated by them.
@@ -66,8 +66,8 @@ def _model(cfg, naive=False, **over):
     return m
 
 
-def _stepper(model, batch, bf16):
-    opt = torch.optim.Adam(model.parameters(), lr=1e-4)
+def _stepper(model, batch, bf16, fused_adam=True):
+    opt = torch.optim.Adam(model.parameters(), lr=1e-4, fused=fused_adam)
 
     def step():
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
@@ -87,17 +87,19 @@ def reference(reps: int) -> dict:
     """Lever ladder at the reference config, interleaved round-robin so load changes hit every variant."""
     torch.manual_seed(0)
     batch = _batch(8, 3, 64, 1024)
-    ladder = [
-        ("naive", dict(naive=True), False),
-        ("+channels_last", dict(naive=True, encoder=dict(channels_last=True)), False),
-        ("+split_first_conv", dict(naive=True, encoder=dict(channels_last=True, stem_mode="split")), False),
-        ("+bf16_autocast", dict(naive=True, encoder=dict(channels_last=True, stem_mode="split")), True),
-        ("+einsum_mixer (ours)", dict(), True),
+    split = dict(channels_last=True, stem_mode="split")
+    ladder = [  # (name, model options, bf16 autocast, fused Adam)
+        ("naive", dict(naive=True), False, False),
+        ("+channels_last", dict(naive=True, encoder=dict(channels_last=True)), False, False),
+        ("+split_first_conv", dict(naive=True, encoder=split), False, False),
+        ("+bf16_autocast", dict(naive=True, encoder=split), True, False),
+        ("+einsum_mixer", dict(), True, False),
+        ("+fused_adam (ours)", dict(), True, True),
     ]
     steps = {}
-    for name, kw, bf16 in ladder:
+    for name, kw, bf16, fused in ladder:
         torch.manual_seed(0)
-        steps[name] = _stepper(_model(REF, **kw), batch, bf16)
+        steps[name] = _stepper(_model(REF, **kw), batch, bf16, fused)
         steps[name]()  # warm-up (oneDNN primitive creation)
     times = {k: [] for k in steps}
     cpu = {k: [] for k in steps}

@@ -24,6 +24,7 @@ optim:
   decay_rate: 0.16        # exp: lr * decay_rate ** (step / decay_steps)
   decay_steps: null       # null: steps
   grad_clip: 1.0          # 0 disables
+  fused: true             # fused Adam(W) kernel (CPU and CUDA)
 eval_every: ${scale.pretrain.eval_every}
 eval_scenes: ${scale.pretrain.eval_scenes}
 ckpt_every: ${scale.pretrain.ckpt_every}
