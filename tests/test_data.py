@@ -344,3 +344,33 @@ def test_one_generator_per_directory(clevr_ref, tmp_path):
     generate_dataset(CLEVR, root, seed=3, progress=False)
     assert not lock.exists()
     _assert_identical(clevr_ref, root)
+
+
+@pytest.mark.slow
+def test_resume_after_sigkill(tmp_path):
+    """A generator process killed mid-run leaves only committed scenes; the rerun completes them identically."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cfg = dict(CLEVR, num_train=60, num_test=2)
+    root = tmp_path / "killed"
+    code = ("import blockrl, json, sys; from blockrl.data.generate import generate_dataset; "
+            "generate_dataset(json.loads(sys.argv[1]), sys.argv[2], seed=3, chunk_size=2, progress=False)")
+    proc = subprocess.Popen([sys.executable, "-c", code, json.dumps(cfg), str(root)])
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        p = root / "progress.json"
+        if p.exists() and json.loads(p.read_text())["train"] >= 6:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    committed = json.loads((root / "progress.json").read_text())["train"]
+    assert 6 <= committed < 60 and committed % 2 == 0
+    with pytest.raises(DatasetError, match="partial dataset"):
+        load_dataset(root)
+    generate_dataset(cfg, root, seed=3, chunk_size=5, progress=False)  # takes over the dead run's lock
+    generate_dataset(cfg, tmp_path / "ref", seed=3, progress=False)
+    _assert_identical(root, tmp_path / "ref")

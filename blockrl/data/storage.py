@@ -7,6 +7,7 @@ Layout of a dataset directory ``root``::
     root/progress.json   {"train": n, "test": m}: scenes committed so far, replaced atomically after each chunk
     root/train/          TensorDict.memmap (batch dim = scenes), preallocated at full size (sparse files)
     root/test/
+    root/.generate.lock  "host pid" of the run writing now (one generator per directory; stale ones are taken over)
 
 A scene counts only once its chunk is written and ``progress.json`` says so: a crash between the two leaves
 the scene uncommitted (it is regenerated, byte-identically, on resume), so a loader never sees a partial scene.
