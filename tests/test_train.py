@@ -205,3 +205,23 @@ def test_experiment_presets_compose(name, encoder, policy, k):
     assert cfg.encoder._target_.endswith(encoder) and cfg.policy._target_.endswith(policy)
     assert cfg.env.num_objects == k and cfg.rl.batch_size == 512 and cfg.rl.num_envs == 16  # Table 6
     assert cfg.rl.lr == 5e-4 and cfg.rl.gamma == 0.98 and cfg.rl.tau == 0.05 and cfg.rl.her_ratio == 0.3
+
+
+def test_evaluate_scores_each_env_s_first_episode():
+    from blockrl.metrics.rl import episode_metrics
+    from blockrl.train.train import evaluate
+    from torchrl.envs import SerialEnv, TransformedEnv
+
+    from blockrl.encoders.transform import EncoderTransform
+    from test_transform import make_env
+
+    enc = StateEncoder(1)
+    env = TransformedEnv(SerialEnv(2, [lambda: make_env(render=False, T=3), lambda: make_env(render=False, T=5)]),
+                         EncoderTransform(enc))
+    actor = TensorDictModule(Actor(), ["slots", "goal_slots"], ["action"])
+    m, td = evaluate(env, actor, episodes=2, horizon=5, radius=0.04, seed=0)
+    nxt = td["next"]
+    ref = episode_metrics(torch.stack([nxt["achieved_goal"][0, 2], nxt["achieved_goal"][1, 4]]),
+                          torch.stack([nxt["desired_goal"][0, 2], nxt["desired_goal"][1, 4]]),
+                          [nxt["reward"][0, :3, 0], nxt["reward"][1, :5, 0]], 0.04)
+    assert m == pytest.approx(ref)

@@ -203,8 +203,13 @@ def evaluate(env, actor, episodes: int, horizon: int, radius: float, seed: int) 
         rolls.append(env.rollout(horizon, actor, break_when_any_done=False, auto_reset=True))
     td = torch.cat(rolls, 0)[:episodes]
     nxt = td.get("next")
-    metrics = episode_metrics(nxt["achieved_goal"][:, -1], nxt["desired_goal"][:, -1],
-                              nxt["reward"][..., 0], radius)
+    # an episode can end before the horizon (an object pushed off the table): score each env's first episode
+    done = nxt["done"].reshape(td.shape).clone()
+    done[:, -1] = True
+    end = done.float().argmax(1)
+    rows = torch.arange(td.shape[0])
+    rewards = [nxt["reward"][i, : int(end[i]) + 1, 0] for i in range(td.shape[0])]
+    metrics = episode_metrics(nxt["achieved_goal"][rows, end], nxt["desired_goal"][rows, end], rewards, radius)
     return metrics, td
 
 
