@@ -48,16 +48,3 @@ pretrain:  # blockrl-pretrain (conf/pretrain.yaml): Table 4
   eval_every: 10000
   eval_scenes: 200
   ckpt_every: 5000
-rl:  # blockrl-train / blockrl-eval: paper Table 6 + ECRL (16 envs = 16 episodes per training loop, batch 512)
-  num_envs: 16
-  frames: [480000, 3000000, 6000000]   # ECRL totalTimesteps for 1/2/3 objects
-  batch_size: 512
-  buffer_size: [100000, 100000, 200000]
-  warmup_episodes: 64
-  epoch_episodes: 800
-  eval_every: 24000
-  eval_episodes: 96
-  eval_envs: 16
-  checkpoint_every: 24000
-  eval_goals: 400        # paper: 400 goals per seed, 3 seeds
-  eval_seeds: 3

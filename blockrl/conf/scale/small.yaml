@@ -48,16 +48,3 @@ pretrain:  # blockrl-pretrain (conf/pretrain.yaml)
   eval_every: 1000
   eval_scenes: 32
   ckpt_every: 500
-rl:  # blockrl-train / blockrl-eval (conf/train.yaml, conf/eval.yaml): sizes; algorithm constants live in train.yaml
-  num_envs: 8
-  frames: [100000, 600000, 1200000]
-  batch_size: 256
-  buffer_size: 100000
-  warmup_episodes: 16
-  epoch_episodes: 40
-  eval_every: 10000
-  eval_episodes: 32
-  eval_envs: 8
-  checkpoint_every: 10000
-  eval_goals: 96
-  eval_seeds: 3

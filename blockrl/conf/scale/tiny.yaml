@@ -48,16 +48,3 @@ pretrain:  # blockrl-pretrain (conf/pretrain.yaml)
   eval_every: 100
   eval_scenes: 8
   ckpt_every: 100
-rl:  # blockrl-train / blockrl-eval (conf/train.yaml, conf/eval.yaml): sizes; algorithm constants live in train.yaml
-  num_envs: 2
-  frames: 240            # env steps (per object count when a list)
-  batch_size: 32
-  buffer_size: 20000
-  warmup_episodes: 2
-  epoch_episodes: 4      # ECRL's exploration decay runs from 10K to 10(K+1) epochs of this many episodes
-  eval_every: 240
-  eval_episodes: 4
-  eval_envs: 2
-  checkpoint_every: 240
-  eval_goals: 4          # blockrl-eval: goals per seed
-  eval_seeds: 1
