@@ -20,6 +20,10 @@ API (other parts code against this):
 - :func:`load_scene_model(path) -> SceneModel`: checkpoint dict ``{config, model, layout, step, [analysis]}``
   (``blockrl.utils.io``, ``weights_only=True``); a mismatched or corrupt checkpoint raises ``ValueError``.
 
+Configs (``conf/encoder/``): ``osrt`` (OSRT baseline), ``blockslot`` (ours), ``blockslot_vanilla`` and
+``blockslot_allblock`` (App. B.4 ablations), ``setlatent`` (non-object-centric baseline); M, K and the mask-loss
+weights are plain overrides (``encoder.num_blocks=16 encoder.num_prototypes=32 encoder.lambda_bg=0.1``).
+
 Parts: :mod:`.ray_encoding` (sin/cos octaves), :mod:`.srt` (conv stem + transformer), :mod:`.slot_attention`,
 :mod:`.block_slot` (Eq. 6/7, concept memory), :mod:`.decoder` (Slot Mixer), :mod:`.baselines` (naive variants
 for benchmarks), :mod:`.synthetic` (analytic scenes for tests).
