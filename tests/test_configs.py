@@ -1,0 +1,55 @@
+"""Every entry point's config composes at every scale with every option of its groups, and a bad group option
+fails at config time naming the allowed values."""
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.errors import ConfigCompositionException
+from omegaconf import OmegaConf
+
+CONF = Path(__file__).resolve().parents[1] / "blockrl" / "conf"
+ENTRY_POINTS = sorted(p.stem for p in CONF.glob("*.yaml") if p.stem != "common")
+SCALES = sorted(p.stem for p in (CONF / "scale").glob("*.yaml"))
+
+
+def _compose(name, overrides):
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose(config_name=name, overrides=["out=/tmp/blockrl-config-test", *overrides])
+    OmegaConf.resolve(cfg)  # every interpolation resolves
+    return cfg
+
+
+def _choices(name):
+    """The config groups an entry point composes (Hydra's runtime choices)."""
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose(config_name=name, overrides=["out=/tmp/x"], return_hydra_config=True)
+    return list(cfg.hydra.runtime.choices)
+
+
+def test_every_entry_point_has_a_console_script():
+    pyproject = (CONF.parents[1] / "pyproject.toml").read_text()
+    for name in ENTRY_POINTS:
+        assert f"blockrl.train.{name}:main" in pyproject, name
+        assert (CONF.parent / "train" / f"{name}.py").is_file(), name
+
+
+@pytest.mark.parametrize("scale", SCALES)
+@pytest.mark.parametrize("name", ENTRY_POINTS)
+def test_entry_point_config_composes_at_every_scale(name, scale):
+    cfg = _compose(name, [f"scale={scale}"] if "scale" in _choices(name) else [])
+    assert cfg.out == "/tmp/blockrl-config-test"
+
+
+@pytest.mark.parametrize("name", ENTRY_POINTS)
+def test_every_group_option_composes(name):
+    for group in (g for g in _choices(name) if not g.startswith("hydra") and g != "scale"):
+        options = sorted(p.stem for p in (CONF / group).glob("*.yaml")) if (CONF / group).is_dir() else []
+        for option in options:
+            _compose(name, [f"{group}={option}"])
+
+
+def test_bad_group_option_names_the_allowed_values():
+    with pytest.raises(ConfigCompositionException) as err:
+        _compose("train", ["encoder=nope"])
+    msg = str(err.value)
+    assert "encoder/nope" in msg and "blockslot" in msg and "state" in msg
