@@ -138,3 +138,10 @@ def test_pretrain_on_generated_clevr3d_without_agent_slot(tmp_path):
     assert metrics["status"] == "finished" and not metrics["layout"]["agent"]
     assert metrics["eval_scenes"] == 2 and metrics["eval_psnr"] > 0
     assert load_scene_model(out / "checkpoint.pt").layout.objects == (1, 2, 3)
+    # the real loader's batches are a pure function of (seed, step, rank): what makes resume exact on datasets
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        cfg = compose("pretrain", overrides=over)
+    d = pretrain.StepData(cfg, 0, 1)
+    a, b, c = d.train_batch(5), d.train_batch(5), d.train_batch(6)
+    assert all(torch.equal(a[k], b[k]) for k in a.keys())
+    assert not torch.equal(a["target_origins"], c["target_origins"])
