@@ -104,8 +104,8 @@ def test_tiny_model_overfits_two_scenes(tmp_path):
     assert metrics["train_psnr"] > chance_psnr + 4.0, (metrics["train_psnr"], chance_psnr)
 
 
-@pytest.mark.slow
 def test_ddp_two_ranks_gloo_keep_identical_weights(tmp_path):
+    """torchrun, 2 CPU processes, gloo (about 20-30 s here, most of it process start-up)."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
            "-m", "blockrl.train.pretrain", f"out={tmp_path}", *FAST, "steps=4", "eval_every=0", "device=cpu"]
