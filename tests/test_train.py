@@ -225,3 +225,35 @@ def test_evaluate_scores_each_env_s_first_episode():
                           torch.stack([nxt["desired_goal"][0, 2], nxt["desired_goal"][1, 4]]),
                           [nxt["reward"][0, :3, 0], nxt["reward"][1, :5, 0]], 0.04)
     assert m == pytest.approx(ref)
+
+
+class ReachEnv(__import__("test_transform").FakePushEnv):
+    """The fake push env with its object glued to the end effector: a reach task TD3 + HER must solve quickly."""
+
+    def _glue(self, out):
+        self.obj = self.ee[:2].clone().unsqueeze(0).repeat(self.K, 1)
+        o = self._obs()
+        if "reward" in out.keys():
+            o["reward"] = -torch.linalg.vector_norm(self.obj - self.goal, dim=-1).mean().reshape(1)
+        o.update({k: torch.zeros(1, dtype=torch.bool) for k in ("done", "terminated", "truncated")})
+        return o
+
+    def _reset(self, td):
+        return self._glue(super()._reset(td))
+
+    def _step(self, td):
+        self.ee = self.ee.clamp(-0.3, 0.3)
+        return self._glue(super()._step(td))
+
+
+@pytest.mark.slow
+def test_td3_her_learns_a_reach_task(tmp_path):
+    """End-to-end learning check (about 3 min on a loaded 2-core CPU): eval success rises from ~0.2 to >= 0.6."""
+    cfg = make_cfg(frames=2400, num_envs=4, horizon=10, batch_size=128, eval_every=800, eval_episodes=16,
+                   eval_envs=4, checkpoint_every=0, warmup_episodes=8,
+                   decay=dict(final_fraction=0.5, epoch_episodes=20, start_epochs=10, end_epochs=20))
+    cfg["env"]["_target_"] = "test_train.ReachEnv"
+    cfg["policy"] = {"_target_": "blockrl.policies.EITPolicy", "embed_dim": 32, "num_heads": 4, "mlp_hidden": 64,
+                     "head_layers": 2}
+    m = Trainer(cfg, tmp_path).run(progress=False)
+    assert m["final_eval"]["success_rate"] >= 0.6, m
