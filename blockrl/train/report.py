@@ -8,6 +8,7 @@ optional), any markdown tables the run wrote (``*.md``) and its figures (``*.png
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 from typing import Any
@@ -34,9 +35,16 @@ def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
 def _format(v: Any) -> str:
     if isinstance(v, float):
         return f"{v:.4g}"
-    if isinstance(v, list) and len(v) > 8:
-        return f"[{len(v)} values]"
     return str(v)
+
+
+def _headline(metrics: dict, has_tables: bool, max_rows: int = 40) -> dict[str, Any]:
+    """The rows worth a table: scalars and short flat lists; when the run wrote its own markdown tables (which
+    present the nested results better), only its top-level scalars. Everything stays in metrics.json."""
+    flat = _flatten({k: v for k, v in metrics.items() if not (has_tables and isinstance(v, dict))})
+    rows = {k: v for k, v in flat.items()
+            if not isinstance(v, (list, dict)) or (len(v) <= 8 and not any(isinstance(x, (list, dict)) for x in v))}
+    return dict(list(rows.items())[:max_rows])
 
 
 def _run_files(run: Path, suffixes: tuple[str, ...]) -> list[Path]:
@@ -66,13 +74,19 @@ def load_run(run: str | Path) -> dict[str, Any]:
             "figures": _run_files(run, FIGURE_SUFFIXES)}
 
 
-def _unique_names(runs: list[Path]) -> list[str]:
+def _run_names(runs: list[Path]) -> list[str]:
+    """Each run's path relative to the runs' common parent (``rl-state/eval``), unique and readable."""
+    resolved = [r.resolve() for r in runs]
+    if len(resolved) == 1:
+        return [resolved[0].name or "run"]
+    parent = Path(os.path.commonpath(resolved))
     names: list[str] = []
-    for r in runs:
-        name, i = r.name or "run", 1
+    for r in resolved:
+        base = r.relative_to(parent).as_posix() if r != parent else r.name
+        name, i = base or "run", 1
         while name in names:
             i += 1
-            name = f"{r.name}-{i}"
+            name = f"{base}-{i}"
         names.append(name)
     return names
 
@@ -80,7 +94,7 @@ def _unique_names(runs: list[Path]) -> list[str]:
 def build_report(runs: list[str | Path], out: str | Path, copy_figures: bool = True) -> dict[str, Any]:
     out = prepare_out(out)
     loaded = [load_run(r) for r in runs]
-    names = _unique_names([r["path"] for r in loaded])
+    names = _run_names([r["path"] for r in loaded])
     lines = ["# blockrl report", ""]
     combined: dict[str, Any] = {}
     for name, run in zip(names, loaded):
@@ -92,7 +106,7 @@ def build_report(runs: list[str | Path], out: str | Path, copy_figures: bool = T
             summary = ", ".join(f"{k}={v.get('name', v.get('_target_', '…')) if isinstance(v, dict) else v}"
                                 for k, v in picks.items())
             lines += [f"Config: {summary}", ""]
-        flat = _flatten(run["metrics"])
+        flat = _headline(run["metrics"], has_tables=bool(run["tables"]))
         if flat:
             lines += ["| metric | value |", "| --- | --- |"]
             lines += [f"| {k} | {_format(v)} |" for k, v in flat.items()]
@@ -108,7 +122,7 @@ def build_report(runs: list[str | Path], out: str | Path, copy_figures: bool = T
                 link = dest.relative_to(out)
             else:
                 link = fig
-            lines.append(f"![{rel}]({link})" if fig.suffix.lower() != ".mp4" else f"[{rel}]({link})")
+            lines.append(f"![{rel}]({link.as_posix()})" if fig.suffix.lower() != ".mp4" else f"[{rel}]({link.as_posix()})")
         lines.append("")
     atomic_write_bytes(out / "report.md", "\n".join(lines).encode())
     write_metrics(out, combined)
