@@ -6,8 +6,8 @@ wandb: true  # offline by default (WANDB_MODE=offline); set wandb=false to disab
 hydra:
   run:
     dir: ${out}
-  sweep:
-    dir: ${out}
+  sweep:  # --multirun: give each job its own out, e.g. out='runs/sweep/${hydra:job.num}'
+    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}
   output_subdir: .hydra
   job:
