@@ -5,6 +5,7 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
+from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 CONF = Path(__file__).resolve().parents[1] / "blockrl" / "conf"
@@ -53,3 +54,13 @@ def test_bad_group_option_names_the_allowed_values():
         _compose("train", ["encoder=nope"])
     msg = str(err.value)
     assert "encoder/nope" in msg and "blockslot" in msg and "state" in msg
+
+
+def test_a_user_config_folder_adds_an_option_without_touching_blockrl(tmp_path):
+    (tmp_path / "policy").mkdir()
+    (tmp_path / "policy" / "wide_mlp.yaml").write_text(
+        "defaults:\n  - mlp\n  - _self_\nmlp_hidden: 512\n")
+    cfg = _compose("train", [f"hydra.searchpath=[file://{tmp_path}]", "policy=wide_mlp"])
+    assert cfg.policy.mlp_hidden == 512
+    policy = instantiate(cfg.policy)
+    assert type(policy) is type(instantiate(_compose("train", ["policy=mlp"]).policy))
