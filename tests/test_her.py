@@ -187,3 +187,15 @@ def test_bad_arguments_raise():
         HERReplayBuffer(100, 5).sample(4)
     with pytest.raises(KeyError, match="lacks"):
         HERReplayBuffer(100, 5).extend(TensorDict({"slots": torch.zeros(2, 3, N, D)}, [2, 3]))
+
+
+def test_reward_scale_multiplies_the_recomputed_reward_only():
+    T = 5
+    plain = HERReplayBuffer(20 * T, T, her_ratio=0.5, seed=3)
+    scaled = HERReplayBuffer(20 * T, T, her_ratio=0.5, seed=3, reward_scale=5.12)
+    batch = FakeCollector(2, T, 10).batch()
+    plain.extend(batch.clone())
+    scaled.extend(batch.clone())
+    a, b = plain.sample(64), scaled.sample(64)
+    torch.testing.assert_close(b["next", "reward"], 5.12 * a["next", "reward"])
+    assert torch.equal(a["next", "is_success"], b["next", "is_success"])

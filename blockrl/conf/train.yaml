@@ -48,7 +48,8 @@ rl:
   target_noise: 0.2
   target_noise_clip: 0.5
   action_l2: 1.0               # actor loss += action_l2 * mean(action^2)
-  target_value_range: [-100.0, 0.0]  # clamp of TD targets (null: none)
+  reward_scale: 5.12           # training reward = reward_scale * Eq. 11; ECRL: 2 / 0.39 m (table half-diagonal)
+  target_value_range: [-100.0, 0.0]  # clamp of TD targets (null: none); ECRL: reward range [-2, 0] / (1 - gamma)
   loss_function: l2
   success_radius: 0.04         # metres (ECRL dist_threshold)
   views: null                  # image encoders: view indices fed to the encoder (null: all env cameras)

@@ -99,12 +99,15 @@ class HERReplayBuffer:
         her_ratio: fraction of each sampled batch whose goal is relabelled (paper Table 6: 0.3).
         success_radius: R of Eq. 12 (metres), for the relabelled ``is_success``.
         goal_source: ``"future_slots"`` or ``"encoder"`` (then ``goal_fn`` is required), see the module doc.
-        generator: torch generator for sampling (seeded, saved and restored with :meth:`state_dict`).
+        reward_scale: the recomputed reward (Eq. 11, metres) is multiplied by this for training (ECRL trains on
+            ``2 * r / 0.39``: distances over the table's half-diagonal, times 2; evaluation reports Eq. 11 itself).
+        seed: seeds the sampling generator (saved and restored with :meth:`state_dict`).
     """
 
     def __init__(self, capacity: int, max_episode_steps: int, her_ratio: float = 0.3, success_radius: float = 0.04,
                  goal_source: str = "future_slots", goal_fn: Callable[[TensorDictBase], torch.Tensor] | None = None,
-                 keys: Sequence = DEFAULT_KEYS, seed: int = 0, device: str | torch.device = "cpu") -> None:
+                 keys: Sequence = DEFAULT_KEYS, seed: int = 0, device: str | torch.device = "cpu",
+                 reward_scale: float = 1.0) -> None:
         if not 0.0 <= her_ratio <= 1.0:
             raise ValueError(f"her_ratio must be in [0, 1], got {her_ratio}")
         if goal_source not in GOAL_SOURCES:
@@ -117,6 +120,7 @@ class HERReplayBuffer:
         self.max_episodes = int(capacity) // self.T
         self.her_ratio = float(her_ratio)
         self.success_radius = float(success_radius)
+        self.reward_scale = float(reward_scale)
         self.goal_source = goal_source
         self.goal_fn = goal_fn
         self.assembler = EpisodeAssembler(keys)
@@ -187,7 +191,7 @@ class HERReplayBuffer:
                 sample.set("goal_slots", goal_slots)
         achieved = sample.get(("next", "achieved_goal"))
         desired = sample.get("desired_goal")
-        reward = goal_reward(achieved, desired)
+        reward = goal_reward(achieved, desired) * self.reward_scale
         sample.set(("next", "reward"), reward.to(sample.get(("next", "reward")).dtype).reshape(
             sample.get(("next", "reward")).shape))
         succ = sample.get(("next", "is_success"))

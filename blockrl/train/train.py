@@ -270,7 +270,7 @@ class Trainer:
         buffer_size = int(per_objects(rl["buffer_size"], self.num_objects, "rl.buffer_size"))
         self.buffer = HERReplayBuffer(max(buffer_size, self.T), self.T, her_ratio=float(rl["her_ratio"]),
                                       success_radius=self.radius, goal_source=goal_source, goal_fn=goal_fn,
-                                      keys=keys, seed=self.seed)
+                                      keys=keys, seed=self.seed, reward_scale=float(rl.get("reward_scale", 1.0)))
         self.explore = ExplorationPolicy(self.actor, action_dim=int(self.env.action_spec_unbatched.shape[-1]),
                                          sigma=float(rl["action_noise"]), epsilon=float(rl["epsilon"]))
         dec = rl.get("decay", {}) or {}
