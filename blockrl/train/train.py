@@ -102,6 +102,8 @@ def make_env(env_cfg: dict, encoder, *, num_envs: int, horizon: int, seed: int, 
     env_cfg = dict(env_cfg)
     if encoder_kind(encoder) == "state":
         env_overrides.setdefault("render", False)
+    elif drop_images:  # segmentation is an extra render pass per step that nothing downstream reads
+        env_overrides.setdefault("segmentation", False)
     fns = [functools.partial(_make_one_env, env_cfg, horizon, seed + i, env_overrides) for i in range(num_envs)]
     batched = (ParallelEnv if parallel and num_envs > 1 else SerialEnv)(num_envs, fns)
     drop = ("pixels", "goal_pixels", "segmentation") if drop_images else ()
