@@ -9,8 +9,8 @@ scale: tiny
 dataset: franka3d
 encoder: blockslot
 policy: bt
-pretrain_steps: 300
-state_frames: 3000
+pretrain_steps: 1000
+state_frames: 6000
 image_frames: 400
 eval_episodes: 4
 eval_seeds: 1
