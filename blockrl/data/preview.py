@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from blockrl.data.factors import factor_names_for
+from blockrl.viz.images import save_figure
 from blockrl.envs import attributes as A
 
 # segmentation id -> color: background dark grey, agent white, objects from a qualitative palette
@@ -76,9 +77,7 @@ def save_preview(td, path, num_scenes: int = 4, title: str = "") -> Path:
         fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
     return path
 
 

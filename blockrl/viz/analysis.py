@@ -5,14 +5,13 @@ on a model; :mod:`blockrl.train.analyze` renders what they show.
 """
 from __future__ import annotations
 
-import io
 import os
 from typing import Sequence
 
 import numpy as np
 
-from blockrl.utils.io import atomic_write_bytes
 from blockrl.viz.images import (
+    save_figure,
     colorize_segmentation,
     composite,
     image_grid,
@@ -124,8 +123,4 @@ def importance_heatmap(
     ax.set_title(title, fontsize=10)
     fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write_bytes(out, buf.getvalue())
-    return str(out)
+    return save_figure(fig, out, dpi=110)

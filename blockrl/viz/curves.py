@@ -6,7 +6,6 @@ mean with a +-std band on the union of their x values (each seed linearly interp
 from __future__ import annotations
 
 import csv
-import io
 import os
 import warnings
 from pathlib import Path
@@ -14,7 +13,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from blockrl.utils.io import atomic_write_bytes
+from blockrl.viz.images import save_figure
 
 
 def read_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
@@ -145,8 +144,4 @@ def plot_curves(
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    atomic_write_bytes(out, buf.getvalue())
-    return str(out)
+    return save_figure(fig, out, dpi=100)
