@@ -308,3 +308,40 @@ def test_env_config_instantiates_with_the_documented_defaults():
     env = instantiate(cfg, render=False)
     assert env.reset()["object_pos"].shape == (2, 3)
     env.close()
+
+
+def test_a_full_speed_push_moves_the_object_with_the_tip_not_off_the_table():
+    """The servo targets are ramped over the control period: a full action through an object pushes it along
+    (before the ramp, the tip whipped at metres per second and flung objects 25 cm or off the table)."""
+    e = make(render=False, num_objects=1)
+    td = e.reset()
+    tip = td["ee_pos"].numpy()
+    e.scene.set_object_poses(np.array([[tip[0] + 0.06, tip[1]]]))
+    x0 = e.scene.object_positions()[0, 0]
+    td["action"] = torch.tensor([1.0, 0.0, -1.0])
+    for _ in range(2):
+        td = e.step(td)["next"]
+        td["action"] = torch.tensor([1.0, 0.0, -1.0])
+    moved = e.scene.object_positions()[0, 0] - x0
+    tip_moved = td["ee_pos"][0].item() - tip[0]
+    assert 0.10 < moved < tip_moved + 0.03, (moved, tip_moved)
+    assert not td["off_table"].item()
+    e.close()
+
+
+@pytest.mark.parametrize("num_objects,expected", [(1, 0.9), (2, 0.5)])
+def test_scripted_pusher_solves_the_task_within_the_horizon(num_objects, expected):
+    """The task is solvable from the state at the ECRL horizon; RL success is judged against this."""
+    from torchrl.envs import StepCounter, TransformedEnv
+
+    from blockrl.envs.scripted import ScriptedPusher
+
+    env = TransformedEnv(make(render=False, num_objects=num_objects, seed=3),
+                         StepCounter(default_horizon(num_objects)))
+    n, wins = 12, 0
+    for _ in range(n):
+        td = env.rollout(1000, ScriptedPusher())
+        wins += int(td["next", "is_success"][-1].item())
+        assert td.shape[0] <= default_horizon(num_objects)
+    assert wins / n >= expected
+    env.close()

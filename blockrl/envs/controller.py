@@ -3,7 +3,8 @@
 Why this design: the action is an end-effector delta, but the hand must be moved by the arm's joints (no
 teleporting). Solving damped-least-squares IK on a scratch ``MjData`` (kinematics only, a few iterations) once per
 control period and letting the low-passed position actuators track the joint target for all sub-steps keeps the
-per-step Python work constant: the sub-steps run inside one ``mj_step(nstep=...)`` call.
+per-step Python work constant: the sub-steps run in a few ``mj_step(nstep=...)`` calls (the servo targets are
+ramped over the period, see :meth:`EEController.move`).
 
 The orientation is held at the "ready" posture's hand orientation (pusher pointing straight down); the IK
 null space pulls the arm towards that posture, which keeps the elbow up and the wrist away from the objects.
@@ -26,6 +27,8 @@ class EEController:
         z_range: allowed tip height above the table (m); ECRL clamps 2-3.5 cm.
         x_range, y_range: the tip's workspace over the table (the arm reaches 0.30-0.75 m from its base).
         ik_iters, ik_tol, ik_damping: damped least squares settings.
+        ramp_fraction, ramp_chunks: the servo targets move to the new joint angles linearly over this fraction
+            of the control period, in this many pieces (see :meth:`move`).
     """
 
     def __init__(
@@ -39,6 +42,8 @@ class EEController:
         ik_tol: float = 5e-4,
         ik_damping: float = 0.02,
         rot_weight: float = 0.5,
+        ramp_fraction: float = 0.6,
+        ramp_chunks: int = 8,
     ) -> None:
         if not scene.with_robot:
             raise ValueError("EEController needs a scene built with with_robot=True")
@@ -50,6 +55,11 @@ class EEController:
         self.timestep = float(self.model.opt.timestep)
         self.n_substeps = max(1, int(round(control_dt / self.timestep)))
         self.control_dt = self.n_substeps * self.timestep
+        if not 0.0 < ramp_fraction <= 1.0 or ramp_chunks < 1:
+            raise ValueError(f"ramp_fraction must be in (0, 1] and ramp_chunks >= 1, got {ramp_fraction}, {ramp_chunks}")
+        self._ramp_chunks = min(int(ramp_chunks), self.n_substeps)
+        ramp_steps = max(self._ramp_chunks, int(round(ramp_fraction * self.n_substeps)))
+        self._ramp_ends = [int(round(ramp_steps * i / self._ramp_chunks)) for i in range(1, self._ramp_chunks + 1)]
         self.low = np.array([x_range[0], y_range[0], z_range[0]], dtype=np.float64)
         self.high = np.array([x_range[1], y_range[1], z_range[1]], dtype=np.float64)
         self.ik_iters, self.ik_tol, self.ik_damping, self.rot_weight = ik_iters, ik_tol, ik_damping, rot_weight
@@ -108,9 +118,25 @@ class EEController:
         return target
 
     def move(self, target) -> np.ndarray:
-        """One control period: command ``target`` and run the physics sub-steps."""
-        target = self.command(target)
-        self.scene.step(self.n_substeps)
+        """One control period: ramp the servo targets to ``target``'s joint angles, then let them settle.
+
+        A step change of the servo targets would whip the tip at several m/s for the first few sub-steps (the
+        servos' time constant is 50 ms for a 333 ms period) and fling any object it touches off the table; a
+        linear ramp over ``ramp_fraction`` of the period in ``ramp_chunks`` pieces keeps the tip speed near
+        ``distance / (ramp_fraction * control_dt)`` at a cost of a few ``mj_step`` calls per period.
+        """
+        ctrl = self.scene.physics.data.ctrl
+        act = self.scene._arm_act
+        q0 = np.array(ctrl[act], dtype=np.float64)
+        target = self.clamp(target)
+        q1 = self.ik(target)
+        done = 0
+        for i in range(1, self._ramp_chunks + 1):
+            ctrl[act] = q0 + (q1 - q0) * (i / self._ramp_chunks)
+            n = self._ramp_ends[i - 1] - done
+            self.scene.step(n)
+            done += n
+        self.scene.step(self.n_substeps - done)
         return target
 
     def reset_to(self, target) -> np.ndarray:
