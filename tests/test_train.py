@@ -257,3 +257,18 @@ def test_td3_her_learns_a_reach_task(tmp_path):
                      "head_layers": 2}
     m = Trainer(cfg, tmp_path).run(progress=False)
     assert m["final_eval"]["success_rate"] >= 0.6, m
+
+
+def test_demonstrations_fill_the_replay_with_scripted_pushes(tmp_path):
+    cfg = make_cfg(frames=60, horizon=30, demo_episodes=2, demo_noise=0.0)
+    cfg["env"] = {"_target_": "blockrl.envs.FrankaPushEnv", "num_objects": 1, "render": False}
+    tr = Trainer(cfg, tmp_path)
+    tr.add_demonstrations(2)
+    assert tr.buffer.num_episodes == 2 and tr.state["frames"] == 60 and tr.state["episodes"] == 2
+    eps = tr.buffer.storage[:2]
+    moved = (eps["next", "achieved_goal"][:, -1] - eps["achieved_goal"][:, 0]).norm(dim=-1)
+    start = (eps["achieved_goal"][:, 0] - eps["desired_goal"][:, 0]).norm(dim=-1)
+    end = (eps["next", "achieved_goal"][:, -1] - eps["desired_goal"][:, -1]).norm(dim=-1)
+    assert (moved > 0.02).all() and (end < start).all()
+    m = tr.run(progress=False)  # the run counts them and trains straight after (no random warm-up left)
+    assert m["frames"] == 60 and m["episodes"] == 2 and m["status"] == "done"

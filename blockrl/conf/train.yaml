@@ -52,4 +52,7 @@ rl:
   target_value_range: [-100.0, 0.0]  # clamp of TD targets (null: none); ECRL: reward range [-2, 0] / (1 - gamma)
   loss_function: l2
   success_radius: 0.04         # metres (ECRL dist_threshold)
+  demo_episodes: 0             # >0: ScriptedPusher episodes in the replay before learning (not in the paper;
+                               #     counted as frames). Against push's exploration problem; see README.
+  demo_noise: 0.2              # Gaussian noise sigma on the demonstrations' actions
   views: null                  # image encoders: view indices fed to the encoder (null: all env cameras)

@@ -28,14 +28,17 @@ class ScriptedPusher(TensorDictModuleBase):
         standoff: distance (m) behind the object's centre where a push starts (object half-extent + pusher).
         done_radius: an object closer than this to its goal is left alone (below the success radius).
         push_speed: action magnitude cap while in contact (full speed knocks objects away).
+        noise: Gaussian action noise sigma (clipped to [-1, 1]) from torch's global RNG, for varied
+            demonstrations (``rl.demo_episodes``); 0 is deterministic.
     """
 
     in_keys = ["object_pos", "desired_goal", "ee_pos"]
     out_keys = ["action"]
 
     def __init__(self, action_scale: float = 0.125, standoff: float = 0.045, done_radius: float = 0.015,
-                 push_speed: float = 0.5) -> None:
+                 push_speed: float = 0.5, noise: float = 0.0) -> None:
         super().__init__()
+        self.noise = float(noise)
         self.action_scale, self.standoff = float(action_scale), float(standoff)
         self.done_radius, self.push_speed = float(done_radius), float(push_speed)
 
@@ -76,5 +79,7 @@ class ScriptedPusher(TensorDictModuleBase):
         flat = [self.act(o, g, e) for o, g, e in zip(obj.reshape(-1, *obj.shape[-2:]),
                                                      goal.reshape(-1, *goal.shape[-2:]), ee.reshape(-1, 3))]
         action = torch.as_tensor(np.stack(flat).reshape(*lead, 3), dtype=torch.float32)
+        if self.noise > 0:
+            action = (action + self.noise * torch.randn_like(action)).clamp(-1.0, 1.0)
         td.set("action", action)
         return td

@@ -334,6 +334,31 @@ class Trainer:
         self.explore.epsilon = linear_decay(float(self.rl["epsilon"]), ep, start, end, final)
         self.explore.random = ep < int(self.rl["warmup_episodes"])
 
+    def add_demonstrations(self, episodes: int) -> None:
+        """Fill the replay with ``episodes`` :class:`~blockrl.envs.scripted.ScriptedPusher` episodes (noise
+        ``rl.demo_noise``) before learning: an option against the push task's exploration problem (few random
+        episodes touch an object), off in the paper's setting. They count as env frames and episodes."""
+        from blockrl.envs.scripted import ScriptedPusher
+
+        env_cfg = self.env_cfg
+        pusher = ScriptedPusher(action_scale=float(env_cfg.get("action_scale", 0.125)),
+                                noise=float(self.rl.get("demo_noise", 0.2)))
+        rounds = math.ceil(episodes / self.num_envs)
+        success = []
+        for i in range(rounds):
+            self.env.set_seed(self._iter_seed(0) + 500_009 + 1013 * i)  # apart from the training iterations
+            data = self.env.rollout(self.T, pusher, break_when_any_done=False)
+            self.buffer.extend(data)
+            self.buffer.assembler.reset()
+            done = data["next", "done"].squeeze(-1)
+            success.append(data["next", "is_success"].squeeze(-1)[done].float())
+            self.state["frames"] += data.numel()
+            self.state["episodes"] += int(done.sum())
+        self.state["demo_frames"] = self.state["frames"]
+        rate = torch.cat(success).mean().item()
+        print(f"[blockrl-train] {self.state['episodes']} demonstration episodes ({self.state['frames']} frames, "
+              f"success {rate:.2f}) in the replay")
+
     def update(self) -> dict:
         """One TD3 gradient step (critic every step, actor and targets every ``policy_delay``)."""
         batch = self.buffer.sample(int(self.rl["batch_size"]))
@@ -373,6 +398,8 @@ class Trainer:
 
         if resume and self.load():
             print(f"[blockrl-train] resumed from {self.out}/checkpoint.pt at frame {self.state['frames']}")
+        elif int(self.rl.get("demo_episodes") or 0) > 0 and self.state["frames"] == 0:
+            self.add_demonstrations(int(self.rl["demo_episodes"]))
         per_iter = self.num_envs * self.T
         remaining = self.frames - self.state["frames"]
         if remaining <= 0:
