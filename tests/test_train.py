@@ -259,16 +259,40 @@ def test_td3_her_learns_a_reach_task(tmp_path):
     assert m["final_eval"]["success_rate"] >= 0.6, m
 
 
-def test_demonstrations_fill_the_replay_with_scripted_pushes(tmp_path):
-    cfg = make_cfg(frames=60, horizon=30, demo_episodes=2, demo_noise=0.0)
+def test_demonstrations_fill_their_buffer_and_a_share_of_every_batch(tmp_path):
+    cfg = make_cfg(frames=120, horizon=30, demo_episodes=2, demo_noise=0.0, demo_fraction=0.25, bc_weight=1.0,
+                   warmup_episodes=0)
     cfg["env"] = {"_target_": "blockrl.envs.FrankaPushEnv", "num_objects": 1, "render": False}
     tr = Trainer(cfg, tmp_path)
     tr.add_demonstrations(2)
-    assert tr.buffer.num_episodes == 2 and tr.state["frames"] == 60 and tr.state["episodes"] == 2
-    eps = tr.buffer.storage[:2]
+    assert tr.demo_buffer.num_episodes == 2 and len(tr.buffer) == 0
+    assert tr.state["frames"] == 60 and tr.state["episodes"] == 2
+    eps = tr.demo_buffer.storage[:2]
     moved = (eps["next", "achieved_goal"][:, -1] - eps["achieved_goal"][:, 0]).norm(dim=-1)
     start = (eps["achieved_goal"][:, 0] - eps["desired_goal"][:, 0]).norm(dim=-1)
     end = (eps["next", "achieved_goal"][:, -1] - eps["desired_goal"][:, -1]).norm(dim=-1)
-    assert (moved > 0.02).all() and (end < start).all()
-    m = tr.run(progress=False)  # the run counts them and trains straight after (no random warm-up left)
-    assert m["frames"] == 60 and m["episodes"] == 2 and m["status"] == "done"
+    assert (moved > 0.02).all() and (end < start).all()  # the scripted pusher pushes towards the goal
+    m = tr.run(progress=False)  # one more iteration of 2 own episodes, then updates on mixed batches
+    assert m["frames"] == 120 and m["status"] == "done" and m["updates"] == 30
+    batch = tr.sample_batch()
+    assert batch.shape == (16,) and int(batch["demo"].sum()) == 4
+    loss, info = tr.loss.actor_loss(batch)
+    assert torch.isfinite(loss) and 0.0 <= float(info["bc_kept"]) <= 1.0 and float(info["bc_loss"]) >= 0.0
+    resumed = Trainer(cfg, tmp_path)
+    assert resumed.load() and resumed.demo_buffer.num_episodes == 2  # the demonstrations are checkpointed
+
+
+def test_bc_term_clones_demonstrations_only_where_the_critic_prefers_them():
+    loss, actor = _loss(bc_weight=1.0)
+    b = _batch(8)
+    b["demo"] = torch.tensor([True] * 4 + [False] * 4)
+    base = _loss(bc_weight=0.0)[0]
+    base.load_state_dict(loss.state_dict())
+    with_bc, info = loss.actor_loss(b)
+    without, _ = base.actor_loss(b)
+    bc, kept = loss._bc_loss(b, actor(b.select("slots", "goal_slots").clone())["action"],
+                             torch.full((8,), -1e9), b["demo"])  # every demo row "better": all kept
+    assert kept.item() == 1.0 and bc.item() > 0
+    bc_none, kept_none = loss._bc_loss(b, b["action"], torch.full((8,), 1e9), b["demo"])  # none better
+    assert kept_none.item() == 0.0 and bc_none.item() == 0.0
+    torch.testing.assert_close(with_bc - without, info["bc_loss"])

@@ -55,4 +55,6 @@ rl:
   demo_episodes: 0             # >0: ScriptedPusher episodes in the replay before learning (not in the paper;
                                #     counted as frames). Against push's exploration problem; see README.
   demo_noise: 0.2              # Gaussian noise sigma on the demonstrations' actions
+  demo_fraction: 0.125         # share of every batch drawn from the demonstrations (Nair et al. 2018: 128/1024)
+  bc_weight: 0.0               # >0: actor loss += bc_weight * Q-filtered behaviour cloning on demonstration rows
   views: null                  # image encoders: view indices fed to the encoder (null: all env cameras)

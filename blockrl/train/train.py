@@ -159,9 +159,11 @@ class TD3HERLoss(TD3Loss):
     """``TD3Loss`` plus ECRL's two changes: ``action_l2 * mean(action^2)`` in the actor loss and target Q values
     clamped to ``target_value_range``. ``make_value_estimator`` must be called (TD(0) with the run's gamma)."""
 
-    def __init__(self, *args, action_l2: float = 1.0, target_value_range=(-100.0, 0.0), **kwargs) -> None:
+    def __init__(self, *args, action_l2: float = 1.0, target_value_range=(-100.0, 0.0), bc_weight: float = 0.0,
+                 **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self.action_l2 = float(action_l2)
+        self.bc_weight = float(bc_weight)
         self.target_value_range = tuple(float(v) for v in target_value_range) if target_value_range else None
 
     def make_value_estimator(self, value_type=None, **hyperparams):
@@ -180,7 +182,27 @@ class TD3HERLoss(TD3Loss):
         q = q.get(self.tensor_keys.state_action_value).squeeze(-1)
         penalty = action.pow(2).mean(-1)
         loss = self._reduce_loss(-q[0] + self.action_l2 * penalty, tensordict=tensordict, weights=None)
-        return loss, {"state_action_value_actor": q.detach(), "action_penalty": penalty.mean().detach()}
+        info = {"state_action_value_actor": q.detach(), "action_penalty": penalty.mean().detach()}
+        demo = tensordict.get("demo", None)
+        if self.bc_weight > 0 and demo is not None and bool(demo.any()):
+            bc, kept = self._bc_loss(tensordict, action, q[0].detach(), demo.reshape(-1))
+            loss = loss + self.bc_weight * bc
+            info.update(bc_loss=bc.detach(), bc_kept=kept)
+        return loss, info
+
+    def _bc_loss(self, tensordict, action, q_actor, demo) -> tuple[torch.Tensor, torch.Tensor]:
+        """Behaviour cloning on demonstration rows with Nair et al.'s (2018) Q filter: clone the demonstrated
+        action only where the first critic rates it above the actor's own action."""
+        demo_action = tensordict.get(self.tensor_keys.action)
+        with torch.no_grad():
+            q_td = tensordict.select(*self.qvalue_network.in_keys, strict=False).expand(
+                self.num_qvalue_nets, *tensordict.batch_size)
+            q_demo = self._vmap_qvalue_network00(q_td, self._cached_detach_qvalue_network_params)
+            q_demo = q_demo.get(self.tensor_keys.state_action_value).squeeze(-1)[0]
+            keep = demo & (q_demo > q_actor)
+        err = (action - demo_action).pow(2).sum(-1)
+        bc = (err * keep).sum() / demo.sum().clamp_min(1)
+        return bc, keep.float().sum() / demo.sum().clamp_min(1)
 
 
 def linear_decay(init: float, episodes: int, start: int, end: int, final_fraction: float) -> float:
@@ -257,6 +279,7 @@ class Trainer:
             policy_noise=float(rl["target_noise"]), noise_clip=float(rl["target_noise_clip"]),
             loss_function=rl.get("loss_function", "l2"), deactivate_vmap=bool(policy_factory.deactivate_vmap),
             action_l2=float(rl["action_l2"]), target_value_range=rl.get("target_value_range"),
+            bc_weight=float(rl.get("bc_weight") or 0.0),
         )
         self.loss.make_value_estimator(ValueEstimators.TD0, gamma=float(rl["gamma"]))
         self.target_updater = SoftUpdate(self.loss, tau=float(rl["tau"]))
@@ -273,6 +296,13 @@ class Trainer:
         self.buffer = HERReplayBuffer(max(buffer_size, self.T), self.T, her_ratio=float(rl["her_ratio"]),
                                       success_radius=self.radius, goal_source=goal_source, goal_fn=goal_fn,
                                       keys=keys, seed=self.seed, reward_scale=float(rl.get("reward_scale", 1.0)))
+        demo_eps = int(rl.get("demo_episodes") or 0)
+        self.demo_buffer = None
+        if demo_eps > 0:  # kept apart, so a fixed share of every batch stays demonstration (Nair et al. 2018)
+            self.demo_buffer = HERReplayBuffer(demo_eps * self.T, self.T, her_ratio=float(rl["her_ratio"]),
+                                               success_radius=self.radius, goal_source=goal_source, goal_fn=goal_fn,
+                                               keys=keys, seed=self.seed + 1,
+                                               reward_scale=float(rl.get("reward_scale", 1.0)))
         self.explore = ExplorationPolicy(self.actor, action_dim=int(self.env.action_spec_unbatched.shape[-1]),
                                          sigma=float(rl["action_noise"]), epsilon=float(rl["epsilon"]))
         dec = rl.get("decay", {}) or {}
@@ -302,7 +332,10 @@ class Trainer:
         from blockrl.utils.io import save_checkpoint
 
         name = f"replay-{self.state['frames']:012d}.pt"
-        save_checkpoint(self.out / name, {"buffer": self.buffer.state_dict(), "frames": self.state["frames"]})
+        replay = {"buffer": self.buffer.state_dict(), "frames": self.state["frames"]}
+        if self.demo_buffer is not None:
+            replay["demo_buffer"] = self.demo_buffer.state_dict()
+        save_checkpoint(self.out / name, replay)
         state = self.state_dict()
         state["replay_file"] = name
         save_checkpoint(self.out / "checkpoint.pt", state)
@@ -323,6 +356,10 @@ class Trainer:
         self.critic_optim.load_state_dict(ckpt["critic_optim"])
         self.state.update(ckpt["state"])
         self.buffer.load_state_dict(replay["buffer"])
+        if self.demo_buffer is not None:
+            if "demo_buffer" not in replay:
+                raise ValueError(f"{path} was trained without demonstrations; resume with rl.demo_episodes=0")
+            self.demo_buffer.load_state_dict(replay["demo_buffer"])
         torch.set_rng_state(ckpt["rng"]["torch"])
         return True
 
@@ -335,10 +372,15 @@ class Trainer:
         self.explore.random = ep < int(self.rl["warmup_episodes"])
 
     def add_demonstrations(self, episodes: int) -> None:
-        """Fill the replay with ``episodes`` :class:`~blockrl.envs.scripted.ScriptedPusher` episodes (noise
-        ``rl.demo_noise``) before learning: an option against the push task's exploration problem (few random
-        episodes touch an object), off in the paper's setting. They count as env frames and episodes."""
+        """Collect ``episodes`` :class:`~blockrl.envs.scripted.ScriptedPusher` episodes (noise ``rl.demo_noise``)
+        into the demonstration buffer before learning: an option against the push task's exploration problem (few
+        random episodes touch an object), off in the paper's setting. ``rl.demo_fraction`` of every batch comes
+        from it, and ``rl.bc_weight`` > 0 adds Q-filtered behaviour cloning on those rows. They count as env
+        frames and episodes."""
         from blockrl.envs.scripted import ScriptedPusher
+
+        if self.demo_buffer is None:
+            raise ValueError("add_demonstrations needs rl.demo_episodes > 0 (it sizes the demonstration buffer)")
 
         env_cfg = self.env_cfg
         pusher = ScriptedPusher(action_scale=float(env_cfg.get("action_scale", 0.125)),
@@ -348,20 +390,33 @@ class Trainer:
         for i in range(rounds):
             self.env.set_seed(self._iter_seed(0) + 500_009 + 1013 * i)  # apart from the training iterations
             data = self.env.rollout(self.T, pusher, break_when_any_done=False)
-            self.buffer.extend(data)
-            self.buffer.assembler.reset()
+            self.demo_buffer.extend(data)
+            self.demo_buffer.assembler.reset()
             done = data["next", "done"].squeeze(-1)
             success.append(data["next", "is_success"].squeeze(-1)[done].float())
             self.state["frames"] += data.numel()
             self.state["episodes"] += int(done.sum())
         self.state["demo_frames"] = self.state["frames"]
+        self.state["demo_episodes"] = self.demo_buffer.num_episodes
         rate = torch.cat(success).mean().item()
         print(f"[blockrl-train] {self.state['episodes']} demonstration episodes ({self.state['frames']} frames, "
               f"success {rate:.2f}) in the replay")
 
+    def sample_batch(self) -> TensorDictBase:
+        """A replay batch; with demonstrations, ``rl.demo_fraction`` of it from the demonstration buffer, marked
+        by a ``demo`` flag (what the behaviour-cloning term reads)."""
+        n = int(self.rl["batch_size"])
+        if self.demo_buffer is None or not len(self.demo_buffer):
+            return self.buffer.sample(n)
+        n_demo = min(n - 1, max(1, round(float(self.rl.get("demo_fraction", 0.125)) * n)))
+        own, demo = self.buffer.sample(n - n_demo), self.demo_buffer.sample(n_demo)
+        own.set("demo", torch.zeros(n - n_demo, dtype=torch.bool))
+        demo.set("demo", torch.ones(n_demo, dtype=torch.bool))
+        return torch.cat([own, demo], 0)
+
     def update(self) -> dict:
         """One TD3 gradient step (critic every step, actor and targets every ``policy_delay``)."""
-        batch = self.buffer.sample(int(self.rl["batch_size"]))
+        batch = self.sample_batch()
         loss_q, meta = self.loss.value_loss(batch)
         if not torch.isfinite(loss_q):
             raise FloatingPointError(f"non-finite critic loss ({loss_q.item()}) at update {self.state['updates']}")
@@ -379,6 +434,7 @@ class Trainer:
             self.actor_optim.step()
             self.target_updater.step()
             out["loss_actor"] = loss_a.detach()
+            out.update({k: meta_a[k] for k in ("bc_loss", "bc_kept") if k in meta_a})
         return out
 
     def evaluate(self) -> dict:
