@@ -296,3 +296,6 @@ def test_bc_term_clones_demonstrations_only_where_the_critic_prefers_them():
     bc_none, kept_none = loss._bc_loss(b, b["action"], torch.full((8,), 1e9), b["demo"])  # none better
     assert kept_none.item() == 0.0 and bc_none.item() == 0.0
     torch.testing.assert_close(with_bc - without, info["bc_loss"])
+    unfiltered = _loss(bc_weight=1.0, bc_q_filter=False)[0]
+    bc_all, kept_all = unfiltered._bc_loss(b, b["action"] + 0.5, torch.full((8,), 1e9), b["demo"])
+    assert kept_all.item() == 1.0 and bc_all.item() == pytest.approx(0.75)  # 3 dims x 0.5^2, demo rows only

@@ -57,4 +57,5 @@ rl:
   demo_noise: 0.2              # Gaussian noise sigma on the demonstrations' actions
   demo_fraction: 0.125         # share of every batch drawn from the demonstrations (Nair et al. 2018: 128/1024)
   bc_weight: 0.0               # >0: actor loss += bc_weight * Q-filtered behaviour cloning on demonstration rows
+  bc_q_filter: true            # clone only where the critic prefers the demonstrated action (false: everywhere)
   views: null                  # image encoders: view indices fed to the encoder (null: all env cameras)

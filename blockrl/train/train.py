@@ -160,10 +160,11 @@ class TD3HERLoss(TD3Loss):
     clamped to ``target_value_range``. ``make_value_estimator`` must be called (TD(0) with the run's gamma)."""
 
     def __init__(self, *args, action_l2: float = 1.0, target_value_range=(-100.0, 0.0), bc_weight: float = 0.0,
-                 **kwargs) -> None:
+                 bc_q_filter: bool = True, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self.action_l2 = float(action_l2)
         self.bc_weight = float(bc_weight)
+        self.bc_q_filter = bool(bc_q_filter)
         self.target_value_range = tuple(float(v) for v in target_value_range) if target_value_range else None
 
     def make_value_estimator(self, value_type=None, **hyperparams):
@@ -191,8 +192,11 @@ class TD3HERLoss(TD3Loss):
         return loss, info
 
     def _bc_loss(self, tensordict, action, q_actor, demo) -> tuple[torch.Tensor, torch.Tensor]:
-        """Behaviour cloning on demonstration rows with Nair et al.'s (2018) Q filter: clone the demonstrated
-        action only where the first critic rates it above the actor's own action."""
+        """Behaviour cloning on demonstration rows with Nair et al.'s (2018) Q filter (``bc_q_filter``): clone the
+        demonstrated action only where the first critic rates it above the actor's own action."""
+        if not self.bc_q_filter:
+            err = (action - tensordict.get(self.tensor_keys.action)).pow(2).sum(-1)
+            return (err * demo).sum() / demo.sum().clamp_min(1), torch.ones(())
         demo_action = tensordict.get(self.tensor_keys.action)
         with torch.no_grad():
             q_td = tensordict.select(*self.qvalue_network.in_keys, strict=False).expand(
@@ -279,7 +283,7 @@ class Trainer:
             policy_noise=float(rl["target_noise"]), noise_clip=float(rl["target_noise_clip"]),
             loss_function=rl.get("loss_function", "l2"), deactivate_vmap=bool(policy_factory.deactivate_vmap),
             action_l2=float(rl["action_l2"]), target_value_range=rl.get("target_value_range"),
-            bc_weight=float(rl.get("bc_weight") or 0.0),
+            bc_weight=float(rl.get("bc_weight") or 0.0), bc_q_filter=bool(rl.get("bc_q_filter", True)),
         )
         self.loss.make_value_estimator(ValueEstimators.TD0, gamma=float(rl["gamma"]))
         self.target_updater = SoftUpdate(self.loss, tau=float(rl["tau"]))
