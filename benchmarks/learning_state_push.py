@@ -60,13 +60,15 @@ def main() -> None:
     ap.add_argument("--target", type=float, default=0.9)
     ap.add_argument("--scale", default="small")
     ap.add_argument("--resume", action="store_true", help="continue the runs already in --out")
+    ap.add_argument("--summarize", action="store_true",
+                    help="launch nothing: print the JSON of the runs already in --out (e.g. ones still going)")
     ap.add_argument("overrides", nargs="*", help="extra blockrl-train overrides, e.g. rl.batch_size=256")
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     procs = {}
     t0 = time.time()
-    for pol in args.policies.split(","):
+    for pol in ([] if args.summarize else args.policies.split(",")):
         cmd = [sys.executable, "-m", "blockrl.train.train", "encoder=state", f"policy={pol}",
                f"env.num_objects={args.num_objects}", f"scale={args.scale}", f"frames={args.frames}",
                f"out={out / pol}", f"rl.stop_success={args.target}", f"rl.max_minutes={args.minutes}",
@@ -79,13 +81,15 @@ def main() -> None:
         log.close()
     result = {"benchmark": "learning_state_push", "num_objects": args.num_objects, "target": args.target,
               "scale": args.scale, "overrides": args.overrides, "wall_minutes": round((time.time() - t0) / 60, 2)}
-    for pol, (_, _, cmd) in procs.items():
+    for pol in args.policies.split(","):
         metrics_path = out / pol / "metrics.json"
         metrics = json.loads(metrics_path.read_text()) if metrics_path.exists() else {}
         result[pol] = {**summarize(read_evals(out / pol / "train.csv"), args.target),
                        "frames": metrics.get("frames"), "minutes": metrics.get("minutes"),
-                       "status": metrics.get("status"), "exit_code": codes[pol], "command": " ".join(cmd)}
-    (out / "learning_state_push.json").write_text(json.dumps(result, indent=2) + "\n")
+                       "status": metrics.get("status"), "exit_code": codes.get(pol),
+                       "command": " ".join(procs[pol][2]) if pol in procs else None}
+    if not args.summarize:
+        (out / "learning_state_push.json").write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result))
 
 
