@@ -80,7 +80,8 @@ def main() -> None:
         codes[pol] = p.wait()
         log.close()
     result = {"benchmark": "learning_state_push", "num_objects": args.num_objects, "target": args.target,
-              "scale": args.scale, "overrides": args.overrides, "wall_minutes": round((time.time() - t0) / 60, 2)}
+              "scale": args.scale, "overrides": args.overrides,
+              "wall_minutes": None if args.summarize else round((time.time() - t0) / 60, 2)}
     for pol in args.policies.split(","):
         metrics_path = out / pol / "metrics.json"
         metrics = json.loads(metrics_path.read_text()) if metrics_path.exists() else {}

@@ -318,10 +318,9 @@ def test_a_full_speed_push_moves_the_object_with_the_tip_not_off_the_table():
     tip = td["ee_pos"].numpy()
     e.scene.set_object_poses(np.array([[tip[0] + 0.06, tip[1]]]))
     x0 = e.scene.object_positions()[0, 0]
-    td["action"] = torch.tensor([1.0, 0.0, -1.0])
     for _ in range(2):
-        td = e.step(td)["next"]
         td["action"] = torch.tensor([1.0, 0.0, -1.0])
+        td = e.step(td)["next"]
     moved = e.scene.object_positions()[0, 0] - x0
     tip_moved = td["ee_pos"][0].item() - tip[0]
     assert 0.10 < moved < tip_moved + 0.03, (moved, tip_moved)

@@ -57,9 +57,11 @@ class EEController:
         self.control_dt = self.n_substeps * self.timestep
         if not 0.0 < ramp_fraction <= 1.0 or ramp_chunks < 1:
             raise ValueError(f"ramp_fraction must be in (0, 1] and ramp_chunks >= 1, got {ramp_fraction}, {ramp_chunks}")
-        self._ramp_chunks = min(int(ramp_chunks), self.n_substeps)
-        ramp_steps = max(self._ramp_chunks, int(round(ramp_fraction * self.n_substeps)))
-        self._ramp_ends = [int(round(ramp_steps * i / self._ramp_chunks)) for i in range(1, self._ramp_chunks + 1)]
+        chunks = min(int(ramp_chunks), self.n_substeps)
+        ramp = max(chunks, int(round(ramp_fraction * self.n_substeps)))
+        ends = [int(round(ramp * i / chunks)) for i in range(chunks + 1)]
+        self._ramp_steps = np.diff(ends).tolist()  # sub-steps per ramp piece; the rest of the period settles
+        self._settle_steps = self.n_substeps - ends[-1]
         self.low = np.array([x_range[0], y_range[0], z_range[0]], dtype=np.float64)
         self.high = np.array([x_range[1], y_range[1], z_range[1]], dtype=np.float64)
         self.ik_iters, self.ik_tol, self.ik_damping, self.rot_weight = ik_iters, ik_tol, ik_damping, rot_weight
@@ -110,13 +112,6 @@ class EEController:
             q = np.minimum(np.maximum(q + dq, lo), hi)
         return q
 
-    def command(self, target) -> np.ndarray:
-        """Set the joint servos towards the (clamped) tip ``target``; returns the clamped target."""
-        target = self.clamp(target)
-        q = self.ik(target)
-        self.scene.physics.data.ctrl[self.scene._arm_act] = q
-        return target
-
     def move(self, target) -> np.ndarray:
         """One control period: ramp the servo targets to ``target``'s joint angles, then let them settle.
 
@@ -130,13 +125,11 @@ class EEController:
         q0 = np.array(ctrl[act], dtype=np.float64)
         target = self.clamp(target)
         q1 = self.ik(target)
-        done = 0
-        for i in range(1, self._ramp_chunks + 1):
-            ctrl[act] = q0 + (q1 - q0) * (i / self._ramp_chunks)
-            n = self._ramp_ends[i - 1] - done
+        k = len(self._ramp_steps)
+        for i, n in enumerate(self._ramp_steps, start=1):
+            ctrl[act] = q0 + (q1 - q0) * (i / k)
             self.scene.step(n)
-            done += n
-        self.scene.step(self.n_substeps - done)
+        self.scene.step(self._settle_steps)
         return target
 
     def reset_to(self, target) -> np.ndarray:

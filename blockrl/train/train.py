@@ -173,14 +173,18 @@ class TD3HERLoss(TD3Loss):
             self._value_estimator = _ClampedEstimator(self._value_estimator, *self.target_value_range)
         return self
 
+    def _detached_q(self, td) -> torch.Tensor:
+        """``[num_qvalue_nets, B]`` values of ``td``'s action under the critics, gradients to the action only."""
+        q_td = td.select(*self.qvalue_network.in_keys, strict=False).expand(self.num_qvalue_nets, *td.batch_size)
+        q = self._vmap_qvalue_network00(q_td, self._cached_detach_qvalue_network_params)
+        return q.get(self.tensor_keys.state_action_value).squeeze(-1)
+
     def actor_loss(self, tensordict) -> tuple[torch.Tensor, dict]:
         td = tensordict.select(*self.actor_network.in_keys, strict=False)
         with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
             td = self.actor_network(td)
         action = td.get(self.tensor_keys.action)
-        q_td = td.select(*self.qvalue_network.in_keys, strict=False).expand(self.num_qvalue_nets, *td.batch_size)
-        q = self._vmap_qvalue_network00(q_td, self._cached_detach_qvalue_network_params)
-        q = q.get(self.tensor_keys.state_action_value).squeeze(-1)
+        q = self._detached_q(td)
         penalty = action.pow(2).mean(-1)
         loss = self._reduce_loss(-q[0] + self.action_l2 * penalty, tensordict=tensordict, weights=None)
         info = {"state_action_value_actor": q.detach(), "action_penalty": penalty.mean().detach()}
@@ -194,19 +198,13 @@ class TD3HERLoss(TD3Loss):
     def _bc_loss(self, tensordict, action, q_actor, demo) -> tuple[torch.Tensor, torch.Tensor]:
         """Behaviour cloning on demonstration rows with Nair et al.'s (2018) Q filter (``bc_q_filter``): clone the
         demonstrated action only where the first critic rates it above the actor's own action."""
-        if not self.bc_q_filter:
-            err = (action - tensordict.get(self.tensor_keys.action)).pow(2).sum(-1)
-            return (err * demo).sum() / demo.sum().clamp_min(1), torch.ones(())
-        demo_action = tensordict.get(self.tensor_keys.action)
-        with torch.no_grad():
-            q_td = tensordict.select(*self.qvalue_network.in_keys, strict=False).expand(
-                self.num_qvalue_nets, *tensordict.batch_size)
-            q_demo = self._vmap_qvalue_network00(q_td, self._cached_detach_qvalue_network_params)
-            q_demo = q_demo.get(self.tensor_keys.state_action_value).squeeze(-1)[0]
-            keep = demo & (q_demo > q_actor)
-        err = (action - demo_action).pow(2).sum(-1)
-        bc = (err * keep).sum() / demo.sum().clamp_min(1)
-        return bc, keep.float().sum() / demo.sum().clamp_min(1)
+        keep = demo
+        if self.bc_q_filter:
+            with torch.no_grad():
+                keep = demo & (self._detached_q(tensordict)[0] > q_actor)
+        err = (action - tensordict.get(self.tensor_keys.action)).pow(2).sum(-1)
+        n_demo = demo.sum().clamp_min(1)
+        return (err * keep).sum() / n_demo, keep.sum() / n_demo
 
 
 def linear_decay(init: float, episodes: int, start: int, end: int, final_fraction: float) -> float:
@@ -296,17 +294,14 @@ class Trainer:
             keys += ["object_pos", "object_factors"]
             enc = self.encoder
             goal_fn = lambda s: enc.encode_goal(s["desired_goal"], s["object_factors"], s["object_pos"])  # noqa: E731
+        buffer = functools.partial(HERReplayBuffer, max_episode_steps=self.T, her_ratio=float(rl["her_ratio"]),
+                                   success_radius=self.radius, goal_source=goal_source, goal_fn=goal_fn, keys=keys,
+                                   reward_scale=float(rl.get("reward_scale", 1.0)))
         buffer_size = int(per_objects(rl["buffer_size"], self.num_objects, "rl.buffer_size"))
-        self.buffer = HERReplayBuffer(max(buffer_size, self.T), self.T, her_ratio=float(rl["her_ratio"]),
-                                      success_radius=self.radius, goal_source=goal_source, goal_fn=goal_fn,
-                                      keys=keys, seed=self.seed, reward_scale=float(rl.get("reward_scale", 1.0)))
+        self.buffer = buffer(max(buffer_size, self.T), seed=self.seed)
         demo_eps = int(rl.get("demo_episodes") or 0)
-        self.demo_buffer = None
-        if demo_eps > 0:  # kept apart, so a fixed share of every batch stays demonstration (Nair et al. 2018)
-            self.demo_buffer = HERReplayBuffer(demo_eps * self.T, self.T, her_ratio=float(rl["her_ratio"]),
-                                               success_radius=self.radius, goal_source=goal_source, goal_fn=goal_fn,
-                                               keys=keys, seed=self.seed + 1,
-                                               reward_scale=float(rl.get("reward_scale", 1.0)))
+        # kept apart, so a fixed share of every batch stays demonstration (Nair et al. 2018)
+        self.demo_buffer = buffer(demo_eps * self.T, seed=self.seed + 1) if demo_eps > 0 else None
         self.explore = ExplorationPolicy(self.actor, action_dim=int(self.env.action_spec_unbatched.shape[-1]),
                                          sigma=float(rl["action_noise"]), epsilon=float(rl["epsilon"]))
         dec = rl.get("decay", {}) or {}
@@ -386,8 +381,7 @@ class Trainer:
         if self.demo_buffer is None:
             raise ValueError("add_demonstrations needs rl.demo_episodes > 0 (it sizes the demonstration buffer)")
 
-        env_cfg = self.env_cfg
-        pusher = ScriptedPusher(action_scale=float(env_cfg.get("action_scale", 0.125)),
+        pusher = ScriptedPusher(action_scale=float(self.env_cfg.get("action_scale", 0.125)),
                                 noise=float(self.rl.get("demo_noise", 0.2)))
         rounds = math.ceil(episodes / self.num_envs)
         success = []
@@ -400,11 +394,9 @@ class Trainer:
             success.append(data["next", "is_success"].squeeze(-1)[done].float())
             self.state["frames"] += data.numel()
             self.state["episodes"] += int(done.sum())
-        self.state["demo_frames"] = self.state["frames"]
-        self.state["demo_episodes"] = self.demo_buffer.num_episodes
         rate = torch.cat(success).mean().item()
-        print(f"[blockrl-train] {self.state['episodes']} demonstration episodes ({self.state['frames']} frames, "
-              f"success {rate:.2f}) in the replay")
+        print(f"[blockrl-train] {self.demo_buffer.num_episodes} demonstration episodes ({self.state['frames']} "
+              f"frames, success {rate:.2f}) in the demonstration buffer")
 
     def sample_batch(self) -> TensorDictBase:
         """A replay batch; with demonstrations, ``rl.demo_fraction`` of it from the demonstration buffer, marked

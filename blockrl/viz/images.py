@@ -25,7 +25,6 @@ PALETTE: np.ndarray = np.array(
 )
 
 
-
 def save_figure(fig, out: str | os.PathLike, dpi: int = 110) -> str:
     """Write a matplotlib figure as PNG atomically (readers never see half a file) and close it."""
     import matplotlib.pyplot as plt
@@ -35,6 +34,7 @@ def save_figure(fig, out: str | os.PathLike, dpi: int = 110) -> str:
     plt.close(fig)
     atomic_write_bytes(out, buf.getvalue())
     return str(out)
+
 
 def to_uint8(img) -> np.ndarray:
     """``[H, W, 3]`` (or ``[H, W]``) float in [0, 1] / uint8 / torch -> uint8 ``[H, W, 3]``."""
