@@ -277,7 +277,7 @@ def test_console_chain_generate_pretrain_analyze(tmp_path):
     for argv in (
         ["blockrl-generate", "dataset=franka3d", f"out={data}"],
         ["blockrl-pretrain", "encoder=blockslot", f"data={data}", "steps=5", f"out={enc}"],
-        ["blockrl-analyze", f"checkpoint={enc / 'checkpoint.pt'}", f"data={data}", f"out={out}"],
+        ["blockrl-analyze", f"checkpoint={enc / 'checkpoint.pt'}", f"data={data}", "threads=1", f"out={out}"],
     ):
         res = subprocess.run([str(bindir / argv[0]), *argv[1:], *common], cwd=tmp_path, capture_output=True, text=True)
         assert res.returncode == 0, f"{argv[0]} failed:\n{res.stderr[-3000:]}"

@@ -111,6 +111,26 @@ def test_split_stem_equals_fused_and_cache_is_exact(scenes):
     assert not m.encoder._cache and m.encoder.stem.ray_conv.weight.grad is not None
 
 
+def test_ray_cache_follows_fused_optimizer_steps(scenes):
+    """Evaluating between training steps must see the new weights: CPU fused AdamW updates parameters in place
+    without bumping their version counter (the cache once served stale ray parts to pretraining's evaluation)."""
+    torch.manual_seed(0)
+    m = small_model()
+    b = scenes.batch(torch.tensor([0, 1]), 3, 10)
+    args = (b["input_pixels"], b["input_extrinsics"], b["input_intrinsics"])
+    opt = torch.optim.AdamW(m.parameters(), lr=1e-2, fused=True)
+    with torch.no_grad():
+        before = m.encode(*args)  # fills the cache
+    m.encode(*args).pow(2).mean().backward()
+    opt.step()
+    with torch.no_grad():
+        after = m.encode(*args)
+        m.encoder.clear_cache()
+        fresh = m.encode(*args)
+    torch.testing.assert_close(after, fresh)
+    assert not torch.allclose(after, before)
+
+
 def test_osrt_object_slot_permutation_equivariance(scenes):
     torch.manual_seed(0)
     m = small_model(slot_update="vanilla", lambda_bg=0.0, lambda_agent=0.0).eval()

@@ -15,6 +15,7 @@ single_view: 0       # single-view setting (Table 7): this input view alone, sam
 match_slots: auto    # auto | objects (layout.objects) | all; auto = objects for models with slot roles, all for OSRT
 fg_ignore_ids: [0]   # ground-truth ids left out of FG-ARI (0 = background; the agent counts as a segment)
 device: cpu          # cpu | cuda | auto
+threads: null        # torch threads (null: torch default), as blockrl-pretrain/train/eval
 update_checkpoint: true
 dci:
   n_estimators: ${scale.analyze.dci_estimators}

@@ -158,14 +158,16 @@ class SRTEncoder(nn.Module):
             return self.compute_ray_part(extrinsics, intrinsics, height, width)
         w = self.stem.ray_conv.weight
         key = self._key("part", extrinsics, intrinsics, height, width)
-        stamp = (w.data_ptr(), w._version, w.dtype, torch.is_autocast_enabled(w.device.type))
+        autocast = torch.is_autocast_enabled(w.device.type)
         hit = self._cache.get(key)
-        if hit is not None and hit[0] == stamp:
-            return hit[1]
+        # The weight itself is compared, not its version counter: fused Adam(W) on CPU updates parameters in place
+        # without bumping ``_version``, so a version stamp served stale ray parts after training steps.
+        if hit is not None and hit[0] == autocast and torch.equal(hit[1], w.detach()):
+            return hit[2]
         part = self.compute_ray_part(extrinsics, intrinsics, height, width)
         if len(self._cache) >= 8:
             self._cache.pop(next(iter(self._cache)))
-        self._cache[key] = (stamp, part)
+        self._cache[key] = (autocast, w.detach().clone(), part)
         return part
 
     def _key(self, kind: str, extrinsics, intrinsics, height, width) -> str:

@@ -415,6 +415,8 @@ def main(cfg: DictConfig) -> None:
         if OmegaConf.is_missing(cfg, key):
             raise ValueError(f"{key}=... is required (blockrl-analyze checkpoint=runs/enc/checkpoint.pt "
                              "data=DIR out=DIR)")
+    if cfg.get("threads"):
+        torch.set_num_threads(int(cfg.threads))
     m = run_analysis(cfg)
     print(f"[blockrl-analyze] PSNR {m['psnr']:.2f}  FG-ARI {m['fg_ari']:.3f}  D {m['D']}  C {m['C']}  I {m['I']}  "
           f"position blocks {m.get('position_blocks')} -> {cfg.out}/metrics.json")
