@@ -75,11 +75,16 @@ def test_inputs_and_targets_match_the_stored_scene(clevr):
     assert torch.equal(batch["input_pixels"], td["pixels"][idx][rows, views].float() / 255)
     assert torch.equal(batch["input_extrinsics"], td["cam_extrinsics"][idx][rows, views])
     assert torch.equal(batch["object_factors"], td["object_factors"][idx])
-    # every target ray passes through the centre of the pixel whose colour and id it carries
+    _assert_rays_carry_their_pixels(batch, td, range(0, 300, 7))
+
+
+def _assert_rays_carry_their_pixels(batch, td, rays):
+    """Every target ray passes through the centre of the pixel whose colour and id it carries."""
+    idx = batch["scene_index"]
     view = _view_of_rays(batch, td)
-    for b in range(3):
+    for b in range(len(idx)):
         s = int(idx[b])
-        for r in range(0, 300, 7):
+        for r in rays:
             v = int(view[b, r])
             point = (batch["target_origins"][b, r] + 0.8 * batch["target_dirs"][b, r]).numpy()
             uv, depth = project(point[None], td["cam_extrinsics"][s, v].numpy(), td["cam_intrinsics"][s, v].numpy())
@@ -143,6 +148,24 @@ def test_full_view_mode(clevr):
         for i in range(10):
             ds.__getitems__([0, 1, 2, 3])
             ds.fixed_seed = i + 1
+
+
+def test_object_ray_fraction_draws_object_pixels_of_target_views(franka):
+    td = load_dataset(franka, "train")
+    kw = dict(num_input_views=2, targets_include_inputs=False, num_rays=400, fixed_seed=3)
+    plain = MultiViewDataset(franka, "train", **kw).__getitems__([0, 1, 2])
+    same = MultiViewDataset(franka, "train", object_ray_fraction=0.0, **kw).__getitems__([0, 1, 2])
+    assert all(torch.equal(plain[k], same[k]) for k in plain.keys())  # 0 leaves the sampling untouched
+    batch = MultiViewDataset(franka, "train", object_ray_fraction=0.25, **kw).__getitems__([0, 1, 2])
+    assert torch.equal(batch["input_views"], plain["input_views"])
+    seg = batch["target_seg"]
+    assert (seg[:, :100] >= 2).all()  # the first quarter lands on objects
+    assert (plain["target_seg"] >= 2).float().mean() < 0.2  # uniform rays rarely do
+    view = _view_of_rays(batch, td)
+    assert not (view[:, :, None] == batch["input_views"][:, None, :]).any()  # never an input view
+    _assert_rays_carry_their_pixels(batch, td, range(0, 400, 9))
+    with pytest.raises(ValueError, match="object_ray_fraction"):
+        MultiViewDataset(franka, "train", object_ray_fraction=1.5)
 
 
 def test_fixed_seed_is_deterministic(clevr):

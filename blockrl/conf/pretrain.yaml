@@ -7,7 +7,8 @@ defaults:
   - _self_
 
 data: ???                 # dataset folder written by blockrl-generate, or "synthetic" (analytic scenes, no dataset)
-loader: {}                # extra blockrl.data.loader.MultiViewDataset options (e.g. camera_set, targets_include_inputs)
+loader:                   # extra blockrl.data.loader.MultiViewDataset options for training (e.g. camera_set, targets_include_inputs)
+  object_ray_fraction: 0.0  # share of target rays drawn from object pixels (not in the paper; evaluation stays uniform)
 synthetic: {num_train: 16, num_test: 4, num_views: 5, size: 32, num_objects: 2, agent: true}
 steps: ${scale.pretrain.steps}
 batch_size: ${scale.pretrain.batch_size}

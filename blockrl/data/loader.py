@@ -41,6 +41,7 @@ BATCH_KEYS: tuple[str, ...] = (
     "target_seg", "object_factors", "object_pos", "scene_index", "input_views",
 )
 CAMERA_SETS = ("random", "fixed")
+FIRST_OBJECT_ID = 2  # segmentation: 0 background, 1 agent, 2 + i object i
 
 
 def _identity(batch):
@@ -62,6 +63,10 @@ class MultiViewDataset(Dataset):
         fixed_seed: make view and ray choices a deterministic function of the batch's scene indices (eval);
             ``None`` uses torch's global RNG (which DataLoader seeds per worker).
         camera_set: ``random`` (hemisphere views) or ``fixed`` (the franka3d ``fixed_*`` front/left/right views).
+        object_ray_fraction: share of the R rays drawn uniformly from object pixels (segmentation id >= 2) of the
+            target views instead of from all pixels; scenes without a visible object draw them uniformly. Not in
+            the paper, 0 by default: small objects cover about 1% of a franka3d view at 64x64, so uniform rays
+            give them almost no reconstruction gradient.
     """
 
     def __init__(
@@ -77,6 +82,7 @@ class MultiViewDataset(Dataset):
         fixed_seed: int | None = None,
         camera_set: str = "random",
         allow_partial: bool = False,
+        object_ray_fraction: float = 0.0,
     ) -> None:
         if camera_set not in CAMERA_SETS:
             raise ValueError(f"camera_set={camera_set!r}; allowed values are {list(CAMERA_SETS)}")
@@ -116,6 +122,9 @@ class MultiViewDataset(Dataset):
         if num_rays < 1:
             raise ValueError(f"num_rays must be >= 1, got {num_rays}")
         self.num_rays, self.full_view, self.fixed_seed = int(num_rays), bool(full_view), fixed_seed
+        if not 0.0 <= float(object_ray_fraction) <= 1.0:
+            raise ValueError(f"object_ray_fraction must lie in [0, 1], got {object_ray_fraction}")
+        self.object_ray_fraction = float(object_ray_fraction)
 
     # --- storage --------------------------------------------------------------------------------------------
     def _open(self) -> TensorDict:
@@ -172,6 +181,17 @@ class MultiViewDataset(Dataset):
                              f"{inputs.tolist()}, targets_include_inputs=false)")
         return inputs, mask
 
+    @staticmethod
+    def _object_rays(flat: torch.Tensor, seg: torch.Tensor, mask: torch.Tensor, n: int, g) -> torch.Tensor:
+        """``flat`` [B,R] with its first ``n`` rays redrawn from object pixels of the allowed target views."""
+        B, V = mask.shape
+        objects = ((seg.reshape(B, V, -1) >= FIRST_OBJECT_ID) & mask[:, :, None]).reshape(B, -1)
+        has = objects.any(1)
+        if has.any():
+            flat = flat.clone()
+            flat[has, :n] = torch.multinomial(objects[has].float(), n, replacement=True, generator=g)
+        return flat
+
     def __getitems__(self, indices: Sequence[int]) -> TensorDict:
         td = self._open()
         idx = torch.as_tensor(list(indices), dtype=torch.int64)
@@ -213,6 +233,10 @@ class MultiViewDataset(Dataset):
             view = torch.multinomial(mask.float(), R, replacement=True, generator=g)  # [B,R]
             pix = torch.randint(0, H * W, (B, R), generator=g)
             flat = view * (H * W) + pix
+            n_obj = round(self.object_ray_fraction * R)
+            if n_obj:
+                flat = self._object_rays(flat, seg, mask, n_obj, g)
+                view, pix = flat // (H * W), flat % (H * W)
             uv = torch.stack([(pix % W).float() + 0.5, (pix // W).float() + 0.5], dim=-1)  # [B,R,2]
             origins, dirs = get_rays(ext[rows, view], K[rows, view], uv[:, :, None, :])  # [B,R,1,3]
             out["target_origins"] = origins[:, :, 0]
