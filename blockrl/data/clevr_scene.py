@@ -16,11 +16,8 @@ from typing import Sequence
 
 import numpy as np
 
-from blockrl.envs.attributes import MATERIALS, ObjectSpec
+from blockrl.envs.attributes import MATERIALS, OBJECT_ID_OFFSET, ObjectSpec
 from blockrl.envs.cameras import CameraPose, intrinsics, look_at, spherical_eye
-
-AGENT_ID = 1
-OBJECT_ID_OFFSET = 2
 
 # Half-extents (metres) of the two clevr3d sizes. Bigger than the push task's blocks so that objects cover
 # enough pixels at 64x64 under cameras about 1.3 m away.

@@ -35,13 +35,13 @@ from torch.utils.data import DataLoader, Dataset
 
 from blockrl.data.rays import get_rays, pixel_grid
 from blockrl.data.storage import DatasetError, load_dataset
+from blockrl.envs.attributes import OBJECT_ID_OFFSET
 
 BATCH_KEYS: tuple[str, ...] = (
     "input_pixels", "input_extrinsics", "input_intrinsics", "target_origins", "target_dirs", "target_rgb",
     "target_seg", "object_factors", "object_pos", "scene_index", "input_views",
 )
 CAMERA_SETS = ("random", "fixed")
-FIRST_OBJECT_ID = 2  # segmentation: 0 background, 1 agent, 2 + i object i
 
 
 def _identity(batch):
@@ -185,7 +185,7 @@ class MultiViewDataset(Dataset):
     def _object_rays(flat: torch.Tensor, seg: torch.Tensor, mask: torch.Tensor, n: int, g) -> torch.Tensor:
         """``flat`` [B,R] with its first ``n`` rays redrawn from object pixels of the allowed target views."""
         B, V = mask.shape
-        objects = ((seg.reshape(B, V, -1) >= FIRST_OBJECT_ID) & mask[:, :, None]).reshape(B, -1)
+        objects = ((seg.reshape(B, V, -1) >= OBJECT_ID_OFFSET) & mask[:, :, None]).reshape(B, -1)
         has = objects.any(1)
         if has.any():
             flat = flat.clone()

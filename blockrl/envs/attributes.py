@@ -51,6 +51,10 @@ UNSEEN_COLORS: tuple[str, ...] = COLOR_NAMES[9:]
 
 MATERIALS: tuple[str, ...] = ("matte", "glossy")  # clevr3d only
 
+# Segmentation ids every scene writes and every reader uses: 0 background, 1 agent (robot), OBJECT_ID_OFFSET + i
+# object i (clevr3d never writes the agent id).
+BACKGROUND_ID, AGENT_ID, OBJECT_ID_OFFSET = 0, 1, 2
+
 FACTOR_NAMES: tuple[str, ...] = ("shape", "size", "color")
 CLEVR_FACTOR_NAMES: tuple[str, ...] = ("shape", "size", "color", "material")
 

@@ -22,7 +22,8 @@ import numpy as np
 from dm_control import mjcf
 
 from blockrl.envs import panda as panda_lib
-from blockrl.envs.attributes import ENV_SHAPES, SHAPES, SIZE_HALF_EXTENT, SIZES, ObjectSpec
+from blockrl.envs.attributes import (AGENT_ID, BACKGROUND_ID, ENV_SHAPES, OBJECT_ID_OFFSET, SHAPES,
+                                     SIZE_HALF_EXTENT, SIZES, ObjectSpec)
 from blockrl.envs.cameras import CameraPose, intrinsics
 
 TABLE_HALF = (0.25, 0.30)  # x, y half extents: ECRL's 0.5 x 0.6 m table
@@ -33,7 +34,7 @@ ROBOT_BASE = (-0.54, 0.0, 0.0)
 OBJECT_DENSITY = 500.0  # kg/m^3
 PARK_Z = -5.0  # unused object slots wait here
 
-BACKGROUND, ROBOT = 0, 1  # segmentation labels; object i is 2 + i
+BACKGROUND, ROBOT = BACKGROUND_ID, AGENT_ID  # segmentation labels; object i is OBJECT_ID_OFFSET + i
 _VISIBLE_GROUP, _HIDDEN_GROUP = 0, 3
 _CONE_SEGMENTS = 24
 
@@ -215,7 +216,7 @@ class TabletopScene:
                 for size in SIZES:
                     gid = m.name2id(f"obj{i}_{shape}_{size}", "geom")
                     geoms[(shape, size)] = gid
-                    self.geom_role[gid] = 2 + i
+                    self.geom_role[gid] = OBJECT_ID_OFFSET + i
             self._obj_geoms.append(geoms)
         self._view_cam = np.array([m.name2id(f"view{v}", "camera") for v in range(self.max_views)], dtype=int)
         if self.with_robot:
