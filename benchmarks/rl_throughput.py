@@ -1,5 +1,5 @@
-"""RL throughput: TD3 updates/s (EIT, BT), HER sampling time, collection steps/s through the image encoder;
-prints ONE JSON object.
+"""RL throughput: TD3 updates/s (MLP, EIT, BT) against a plain PyTorch TD3 step, HER sampling time, collection
+steps/s through the image encoder; prints ONE JSON object.
 
     .venv/bin/python benchmarks/rl_throughput.py [--batch-size 512] [--num-objects 2] [--scale small]
 
@@ -7,6 +7,8 @@ prints ONE JSON object.
   ``encoder=state`` latents, critic step on both twins, actor step + soft target update every 2nd step) at
   ``--batch-size``, actor + critic of each policy at ``--scale`` sizes; ``cpu_s_per_update`` is the process's
   CPU time, robust to other jobs sharing the machine (wall-clock rates are not).
+- ``plain_td3``: the same TD3 step written in plain PyTorch on MLPs of the MLP policy's sizes, timed in the same
+  run; each policy's ``cpu_ratio_to_plain_td3`` is its update's CPU time over this yardstick's.
 - ``her_sample``: ``HERReplayBuffer.sample(batch)`` alone (ms per batch).
 - ``collection``: env steps/s of ``Collector`` over ``SerialEnv(n)`` of the rendering ``FrankaPushEnv`` (3 views)
   with the frozen image encoder (a randomly initialised block-slot SceneModel at ``--encoder-scale``) as the
@@ -66,6 +68,61 @@ def update_rates(policy, args) -> dict:
             "slots": [tr.layout.num_slots, tr.layout.slot_dim]}
 
 
+def plain_td3_rates(args) -> dict:
+    """The yardstick: a plain PyTorch TD3 step (twin critics, target smoothing, delayed actor, polyak) on MLPs of
+    the MLP policy's sizes and input width, on random tensors: what an update costs without any framework."""
+    import copy
+
+    from omegaconf import OmegaConf
+    from torch import nn
+
+    from blockrl.encoders.state import StateEncoder
+
+    cfg = OmegaConf.to_container(_compose(["policy=mlp", f"scale={args.scale}", "out=/tmp/blockrl-rl-throughput"]),
+                                 resolve=True)
+    hidden, layers = int(cfg["policy"]["mlp_hidden"]), int(cfg["policy"]["num_layers"])
+    layout = StateEncoder(args.num_objects).layout
+
+    def mlp(i, o):
+        dims = [i] + [hidden] * layers
+        mods = [m for a, b in zip(dims, dims[1:]) for m in (nn.Linear(a, b), nn.ReLU())]
+        return nn.Sequential(*mods, nn.Linear(dims[-1], o))
+
+    obs_dim = 2 * (len(layout.agent) + len(layout.objects)) * layout.slot_dim
+    actor, critics = mlp(obs_dim, 3), nn.ModuleList([mlp(obs_dim + 3, 1), mlp(obs_dim + 3, 1)])
+    actor_t, critics_t = copy.deepcopy(actor), copy.deepcopy(critics)
+    opt_a, opt_c = torch.optim.Adam(actor.parameters(), 1e-3), torch.optim.Adam(critics.parameters(), 1e-3)
+    b = args.batch_size
+    o, o2, a, r = torch.randn(b, obs_dim), torch.randn(b, obs_dim), torch.rand(b, 3) * 2 - 1, -torch.rand(b, 1)
+    step = [0]
+
+    def update():
+        with torch.no_grad():
+            na = (torch.tanh(actor_t(o2)) + (0.2 * torch.randn_like(a)).clamp(-0.5, 0.5)).clamp(-1, 1)
+            x2 = torch.cat([o2, na], -1)
+            y = r + 0.98 * torch.min(critics_t[0](x2), critics_t[1](x2))
+        x = torch.cat([o, a], -1)
+        loss = sum((c(x) - y).pow(2).mean() for c in critics)
+        opt_c.zero_grad()
+        loss.backward()
+        opt_c.step()
+        step[0] += 1
+        if step[0] % 2 == 0:
+            loss_a = -critics[0](torch.cat([o, torch.tanh(actor(o))], -1)).mean()
+            opt_a.zero_grad()
+            loss_a.backward()
+            opt_a.step()
+            with torch.no_grad():
+                for net, tgt in ((actor, actor_t), (critics, critics_t)):
+                    for p, pt in zip(net.parameters(), tgt.parameters()):
+                        pt.lerp_(p, 0.05)
+
+    update()
+    wall, cpu = _timed(update, max(args.updates, 50))
+    return {"policy": "plain_torch_td3_mlp", "ms_per_update": 1000 * wall, "cpu_s_per_update": cpu,
+            "obs_dim": obs_dim, "hidden": hidden, "layers": layers}
+
+
 def collection_rates(args) -> dict:
     from omegaconf import OmegaConf
     from torchrl.collectors import Collector
@@ -119,12 +176,17 @@ def main() -> None:
     ap.add_argument("--iters", type=int, default=2)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--skip-collection", action="store_true")
+    ap.add_argument("--policies", default="mlp,eit,bt")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     warnings.simplefilter("ignore")
     out = {"benchmark": "rl_throughput", "batch_size": args.batch_size, "num_objects": args.num_objects,
            "policy_scale": args.scale, "torch_threads": args.threads,
-           "load_avg_1min": os.getloadavg()[0], "updates": [update_rates(p, args) for p in ("eit", "bt")]}
+           "load_avg_1min": os.getloadavg()[0], "updates": [update_rates(p, args) for p in args.policies.split(",")]}
+    plain = plain_td3_rates(args)
+    out["plain_td3"] = plain
+    for row in out["updates"]:  # the framework's cost over the bare step (the issue's target: MLP within 1.5x)
+        row["cpu_ratio_to_plain_td3"] = row["cpu_s_per_update"] / plain["cpu_s_per_update"]
     if not args.skip_collection:
         out["collection"] = collection_rates(args)
     out["load_avg_1min_end"] = os.getloadavg()[0]

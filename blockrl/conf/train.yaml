@@ -13,6 +13,7 @@ defaults:
 frames: ${scale.rl.frames}   # env steps to train for (a list: per object count 1/2/3)
 resume: false                # continue out/checkpoint.pt exactly
 progress: true
+device: cpu                  # auto | cpu | cuda: where the frozen encoder, the replay and the updates run (envs: CPU)
 threads: 1                   # torch intra-op threads (null: torch default); small nets + a shared CPU run best on 1
 
 rl:
@@ -32,8 +33,10 @@ rl:
   horizon: null                # null: ECRL 30/50/100 steps for 1/2/3 objects
   eval_horizon: null           # null: the training horizon
   lr: 5.0e-4
+  fused_adam: true             # torch's fused Adam kernel (faster for many small tensors; false: foreach)
   gamma: 0.98
   tau: 0.05
+  target_update: step          # step: polyak after every actor step; iteration: once per collection round (ECRL)
   action_noise: 0.2            # Gaussian exploration noise sigma
   epsilon: 0.3                 # epsilon-greedy: probability of a uniform random action
   decay:                       # ECRL: both decay linearly to final_fraction between these epochs
@@ -41,6 +44,7 @@ rl:
     epoch_episodes: ${scale.rl.epoch_episodes}
     start_epochs: null         # null: 10 * num_objects
     end_epochs: null           # null: 10 * (num_objects + 1)
+  normalize_slots: false       # running mean/std (clipped to +-5) of slot features before the networks (ECRL)
   her_ratio: 0.3               # fraction of relabelled goals per batch
   her_goal_source: null        # null: "encoder" for encoder=state, "future_slots" (the future step's slots) for images
   utd_ratio: 0.5               # gradient steps per env transition

@@ -77,8 +77,24 @@ class EncoderTransform(Transform):
             raise ValueError(f"views={self.views} but the env renders {n} views")
         return x.index_select(view_dim, torch.tensor(self.views, device=x.device))
 
+    def _encoder_device(self) -> torch.device | None:
+        if not isinstance(self.encoder, torch.nn.Module):
+            return None
+        tensor = next(iter(self.encoder.parameters()), None)
+        tensor = next(iter(self.encoder.buffers()), None) if tensor is None else tensor
+        return None if tensor is None else tensor.device
+
     @torch.no_grad()
     def _encode(self, td: TensorDictBase, goal: bool) -> torch.Tensor:
+        """The encoding of ``td`` on the encoder's device (``blockrl-train device=cuda``), returned on ``td``'s."""
+        device = self._encoder_device()
+        keys = [k for k in (*self.in_keys, "goal_ee_pos") if k in td.keys()]
+        home = td.get(keys[0]).device if keys else device
+        if device is None or home == device:
+            return self._encode_here(td, goal)
+        return self._encode_here(td.select(*keys).to(device), goal).to(home)
+
+    def _encode_here(self, td: TensorDictBase, goal: bool) -> torch.Tensor:
         lead = td.batch_size
         if self.kind == "state":
             missing = [k for k in STATE_KEYS if k not in td.keys()]

@@ -42,7 +42,7 @@ from blockrl.metrics import (
     novel_views,
     psnr,
 )
-from blockrl.utils.io import load_checkpoint, prepare_out, save_checkpoint, write_metrics
+from blockrl.utils.io import load_checkpoint, prepare_out, resolve_device, save_checkpoint, write_metrics
 from blockrl.viz.analysis import decomposition_figure, importance_heatmap, kmeans_figure, novel_view_figure, swap_figure
 from blockrl.viz.images import composite, crop_to_mask, save_png, stack_vertical
 
@@ -74,14 +74,6 @@ class Collected:
             # objects whose matched slot owns some of their rays (else DCI reads arbitrary slots)
             "match_overlap_frac": float(np.mean(np.asarray(self.iou) > 0)) if self.iou else float("nan"),
         }
-
-
-def _device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(f"device={name!r} but CUDA is not available; use device=cpu or device=auto")
-    return torch.device(name)
 
 
 def candidate_slots(model, mode: str) -> list[int]:
@@ -293,7 +285,7 @@ def run_analysis(cfg: DictConfig, model=None) -> dict:
     t0 = time.time()
     out = prepare_out(cfg.out)
     ckpt = Path(str(cfg.checkpoint)).expanduser()
-    device = _device(str(cfg.device))
+    device = resolve_device(cfg.device)
     torch.manual_seed(int(cfg.seed))
     if model is None:
         model = load_scene_model(ckpt, map_location=device)

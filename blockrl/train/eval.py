@@ -51,6 +51,12 @@ def load_run(run: str | Path):
         raise ValueError(f"{ckpt_path}: the actor weights do not fit policy={config['policy'].get('_target_')} "
                          f"on this encoder's layout ({e})") from e
     actor.eval()
+    if ckpt.get("normalizer") is not None:  # rl.normalize_slots: act on slots normalised as in training
+        from blockrl.policies.normalizer import NormalizedActor, SlotNormalizer
+
+        normalizer = SlotNormalizer(encoder.layout.slot_dim)
+        normalizer.load_state_dict(ckpt["normalizer"])
+        actor = NormalizedActor(actor, normalizer)
     return config, encoder, actor, ckpt
 
 

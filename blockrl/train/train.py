@@ -32,9 +32,14 @@ from torchrl.envs import ParallelEnv, SerialEnv, StepCounter, TransformedEnv
 from torchrl.objectives import SoftUpdate, TD3Loss, ValueEstimators
 
 from blockrl.encoders.transform import EncoderTransform, encoder_kind
+from blockrl.policies.normalizer import NormalizedActor, SlotNormalizer
 from blockrl.replay.her import DEFAULT_KEYS, HERReplayBuffer
+from blockrl.train.diagnostics import actor_critic_probe, moved_share
+from blockrl.utils.io import resolve_device
 
 ECRL_HORIZON = {1: 30, 2: 50, 3: 100}
+TARGET_UPDATES = ("step", "iteration")  # soft target update after every actor step, or once per collection round
+SLOT_KEYS = ("slots", "goal_slots", ("next", "slots"), ("next", "goal_slots"))
 
 
 # ---------------------------------------------------------------------------------------------- config helpers
@@ -110,6 +115,23 @@ def make_env(env_cfg: dict, encoder, *, num_envs: int, horizon: int, seed: int, 
     env = TransformedEnv(batched, EncoderTransform(encoder, views=views, drop_keys=drop))
     env.set_seed(seed)
     return env
+
+
+class DevicePolicy(TensorDictModuleBase):
+    """Acts with a policy that lives on ``device`` (``blockrl-train device=cuda``) on env tensordicts that stay on
+    the CPU: the inputs travel to the device, the outputs come back."""
+
+    def __init__(self, policy, device: torch.device) -> None:
+        super().__init__()
+        self.policy, self.device = policy, torch.device(device)
+        self.in_keys, self.out_keys = list(policy.in_keys), list(policy.out_keys)
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        home = td.get(self.in_keys[0]).device
+        out = self.policy(td.select(*self.in_keys).to(self.device))
+        for key in self.out_keys:
+            td.set(key, out.get(key).to(home))
+        return td
 
 
 class ExplorationPolicy(TensorDictModuleBase):
@@ -207,6 +229,12 @@ class TD3HERLoss(TD3Loss):
         return (err * keep).sum() / n_demo, keep.sum() / n_demo
 
 
+def make_adam(params, lr: float, fused: bool = True) -> torch.optim.Adam:
+    """Adam over a TD3Loss parameter TensorDict; ``fused`` (one kernel for all tensors, CPU and CUDA) is the
+    cheaper step for the many small tensors of these networks."""
+    return torch.optim.Adam(list(params.flatten_keys().values()), lr=lr, fused=bool(fused))
+
+
 def linear_decay(init: float, episodes: int, start: int, end: int, final_fraction: float) -> float:
     """ECRL schedule: ``init`` until ``start`` episodes, then linearly to ``final_fraction * init`` at ``end``."""
     if episodes <= start or end <= start:
@@ -252,7 +280,11 @@ class Trainer:
         torch.manual_seed(self.seed)
         np.random.seed(self.seed)
         random.seed(self.seed)
+        # envs step on the CPU; the frozen encoder, the replay and the updates live on ``device``
+        self.device = resolve_device(cfg.get("device") or "cpu")
         self.encoder = encoder if encoder is not None else build_encoder(cfg["encoder"])
+        if isinstance(self.encoder, torch.nn.Module):
+            self.encoder.to(self.device)
         self.layout = self.encoder.layout
         env_cfg = dict(cfg["env"])
         self.num_objects = int(env_cfg.get("num_objects", 1))
@@ -262,6 +294,7 @@ class Trainer:
         self.radius = float(rl.get("success_radius", 0.04))
         self.views = rl.get("views")
         self.env_cfg = env_cfg
+        self.action_scale = float(env_cfg.get("action_scale", 0.125))
         self.env = make_env(env_cfg, self.encoder, num_envs=self.num_envs, horizon=self.T, seed=self.seed,
                             parallel=bool(rl.get("parallel", False)), views=self.views, split="train")
         self.eval_T = int(rl.get("eval_horizon") or self.T)
@@ -284,9 +317,13 @@ class Trainer:
             bc_weight=float(rl.get("bc_weight") or 0.0), bc_q_filter=bool(rl.get("bc_q_filter", True)),
         )
         self.loss.make_value_estimator(ValueEstimators.TD0, gamma=float(rl["gamma"]))
+        self.loss.to(self.device)
         self.target_updater = SoftUpdate(self.loss, tau=float(rl["tau"]))
-        self.actor_optim = torch.optim.Adam(self.loss.actor_network_params.flatten_keys().values(), lr=float(rl["lr"]))
-        self.critic_optim = torch.optim.Adam(self.loss.qvalue_network_params.flatten_keys().values(), lr=float(rl["lr"]))
+        self.target_every = str(rl.get("target_update", "step"))
+        if self.target_every not in TARGET_UPDATES:
+            raise ValueError(f"rl.target_update={self.target_every!r}; allowed values are {list(TARGET_UPDATES)}")
+        self.actor_optim = make_adam(self.loss.actor_network_params, float(rl["lr"]), rl.get("fused_adam", True))
+        self.critic_optim = make_adam(self.loss.qvalue_network_params, float(rl["lr"]), rl.get("fused_adam", True))
 
         goal_fn, keys = None, list(DEFAULT_KEYS)
         goal_source = rl.get("her_goal_source") or ("encoder" if encoder_kind(self.encoder) == "state" else "future_slots")
@@ -296,13 +333,18 @@ class Trainer:
             goal_fn = lambda s: enc.encode_goal(s["desired_goal"], s["object_factors"], s["object_pos"])  # noqa: E731
         buffer = functools.partial(HERReplayBuffer, max_episode_steps=self.T, her_ratio=float(rl["her_ratio"]),
                                    success_radius=self.radius, goal_source=goal_source, goal_fn=goal_fn, keys=keys,
-                                   reward_scale=float(rl.get("reward_scale", 1.0)))
+                                   reward_scale=float(rl.get("reward_scale", 1.0)), device=self.device)
         buffer_size = int(per_objects(rl["buffer_size"], self.num_objects, "rl.buffer_size"))
         self.buffer = buffer(max(buffer_size, self.T), seed=self.seed)
         demo_eps = int(rl.get("demo_episodes") or 0)
         # kept apart, so a fixed share of every batch stays demonstration (Nair et al. 2018)
         self.demo_buffer = buffer(demo_eps * self.T, seed=self.seed + 1) if demo_eps > 0 else None
-        self.explore = ExplorationPolicy(self.actor, action_dim=int(self.env.action_spec_unbatched.shape[-1]),
+        # rl.normalize_slots: running mean/std of the slot features (ECRL, OpenAI HER), see policies/normalizer.py
+        self.normalizer = SlotNormalizer(self.layout.slot_dim).to(self.device) if rl.get("normalize_slots") else None
+        self.policy = self.actor if self.normalizer is None else NormalizedActor(self.actor, self.normalizer)
+        if self.device.type != "cpu":
+            self.policy = DevicePolicy(self.policy, self.device)
+        self.explore = ExplorationPolicy(self.policy, action_dim=int(self.env.action_spec_unbatched.shape[-1]),
                                          sigma=float(rl["action_noise"]), epsilon=float(rl["epsilon"]))
         dec = rl.get("decay", {}) or {}
         k = self.num_objects
@@ -322,6 +364,7 @@ class Trainer:
             "critic_optim": self.critic_optim.state_dict(), "state": dict(self.state), "rng": {
                 "torch": torch.get_rng_state()},
             "config": self.cfg, "layout": self.layout.to_dict(),
+            "normalizer": None if self.normalizer is None else self.normalizer.state_dict(),
             "policy": getattr(self.policy_factory, "name", type(self.policy_factory).__name__),
         }
 
@@ -354,6 +397,12 @@ class Trainer:
         self.actor_optim.load_state_dict(ckpt["actor_optim"])
         self.critic_optim.load_state_dict(ckpt["critic_optim"])
         self.state.update(ckpt["state"])
+        trained_with = ckpt.get("normalizer") is not None
+        if trained_with != (self.normalizer is not None):
+            raise ValueError(f"{path} was trained with rl.normalize_slots={str(trained_with).lower()}; resume with "
+                             "the same setting")
+        if self.normalizer is not None:
+            self.normalizer.load_state_dict(ckpt["normalizer"])
         self.buffer.load_state_dict(replay["buffer"])
         if self.demo_buffer is not None:
             if "demo_buffer" not in replay:
@@ -381,7 +430,7 @@ class Trainer:
         if self.demo_buffer is None:
             raise ValueError("add_demonstrations needs rl.demo_episodes > 0 (it sizes the demonstration buffer)")
 
-        pusher = ScriptedPusher(action_scale=float(self.env_cfg.get("action_scale", 0.125)),
+        pusher = ScriptedPusher(action_scale=self.action_scale,
                                 noise=float(self.rl.get("demo_noise", 0.2)))
         rounds = math.ceil(episodes / self.num_envs)
         success = []
@@ -413,13 +462,16 @@ class Trainer:
     def update(self) -> dict:
         """One TD3 gradient step (critic every step, actor and targets every ``policy_delay``)."""
         batch = self.sample_batch()
+        if self.normalizer is not None:
+            batch = self.normalizer.normalize(batch, SLOT_KEYS)
         loss_q, meta = self.loss.value_loss(batch)
         if not torch.isfinite(loss_q):
             raise FloatingPointError(f"non-finite critic loss ({loss_q.item()}) at update {self.state['updates']}")
         self.critic_optim.zero_grad(set_to_none=True)
         loss_q.backward()
         self.critic_optim.step()
-        out = {"loss_qvalue": loss_q.detach(), "q_pred": meta["pred_value"].mean(), "q_target": meta["target_value"].mean()}
+        out = {"loss_qvalue": loss_q.detach(), "q_pred": meta["pred_value"].mean(), "q_target": meta["target_value"].mean(),
+               "critic/td_error": (meta["pred_value"] - meta["target_value"]).abs().mean()}
         self.state["updates"] += 1
         if self.state["updates"] % int(self.rl["policy_delay"]) == 0:
             loss_a, meta_a = self.loss.actor_loss(batch)
@@ -428,7 +480,8 @@ class Trainer:
             self.actor_optim.zero_grad(set_to_none=True)
             loss_a.backward()
             self.actor_optim.step()
-            self.target_updater.step()
+            if self.target_every == "step":
+                self.target_updater.step()
             out["loss_actor"] = loss_a.detach()
             out.update({k: meta_a[k] for k in ("bc_loss", "bc_kept") if k in meta_a})
         return out
@@ -437,7 +490,7 @@ class Trainer:
         if self.eval_env is None:
             self.eval_env = make_env(self.env_cfg, self.encoder, num_envs=int(self.rl["eval_envs"]),
                                      horizon=self.eval_T, seed=self.seed + 10_000, views=self.views, split="train")
-        metrics, _ = evaluate(self.eval_env, self.actor, int(self.rl["eval_episodes"]), self.eval_T, self.radius,
+        metrics, _ = evaluate(self.eval_env, self.policy, int(self.rl["eval_episodes"]), self.eval_T, self.radius,
                               seed=self.seed + 10_000)
         return metrics
 
@@ -475,6 +528,8 @@ class Trainer:
                 torch.set_num_threads(threads)
                 t0 = time.time()
                 self.buffer.extend(data)
+                if self.normalizer is not None:
+                    self.normalizer.update(torch.cat([data["slots"], data["goal_slots"]], -2))
                 # reset_at_each_iter: the collector drops in-flight episodes (an env that ended early restarted
                 # mid-batch), so must the episode assembler, or the next batch would continue them
                 self.buffer.assembler.reset()
@@ -488,17 +543,22 @@ class Trainer:
                 row = {"frames": self.state["frames"], "episodes": self.state["episodes"],
                        "train_success": success.mean().item() if finished else float("nan"),
                        "train_return": data["next", "reward"].mean().item(),
-                       "sigma": self.explore.sigma, "epsilon": self.explore.epsilon}
+                       "sigma": self.explore.sigma, "epsilon": self.explore.epsilon,
+                       "explore/moved_share": moved_share(data)}
                 n_updates = 0
                 if self.state["episodes"] >= int(self.rl["warmup_episodes"]) and len(self.buffer):
                     n_updates = int(round(float(self.rl["utd_ratio"]) * n_frames))
                     t1 = time.time()
                     logs = [self.update() for _ in range(n_updates)]
+                    if self.target_every == "iteration" and n_updates:
+                        self.target_updater.step()  # ECRL: one polyak step per training round
                     if logs:
                         row.update({k: torch.stack([l[k] for l in logs if k in l]).mean().item()
                                     for k in logs[-1]})
                         row["updates_per_s"] = n_updates / max(time.time() - t1, 1e-9)
                 row["updates"] = self.state["updates"]
+                if n_updates:
+                    row.update(actor_critic_probe(self.loss, data, self.action_scale, self.normalizer))
                 self._schedule()
                 collector.update_policy_weights_()
                 f = self.state["frames"]

@@ -78,3 +78,17 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     if not isinstance(state, dict):
         raise ValueError(f"checkpoint {path} holds a {type(state).__name__}, expected a dict")
     return state
+
+
+def resolve_device(name) -> torch.device:
+    """``auto`` (CUDA when there is one, else CPU), ``cpu``, ``cuda`` or ``cuda:N``; asking for CUDA on a machine
+    without it is a clear error rather than a crash deep in a run."""
+    name = str(name)
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device={name!r} but CUDA is not available; use device=cpu or device=auto")
+    try:
+        return torch.device(name)
+    except RuntimeError as e:
+        raise ValueError(f"device={name!r} is not a device; use auto, cpu or cuda") from e

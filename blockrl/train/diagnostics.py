@@ -1,0 +1,69 @@
+"""Per-iteration learning diagnostics of ``blockrl-train`` (columns of ``train.csv`` and wandb).
+
+Push is an exploration problem first: the critic can only learn what contact does from episodes in which the
+object moved, and a saturated deterministic actor (``|a| -> 1``, tanh passing no gradient) drives the tip into a
+corner and never touches anything again. These numbers show which of the two is failing in a flat run:
+
+- ``explore/moved_share``: share of the collected episodes that moved some object by more than ``moved_m``;
+- ``actor/mean_abs_action``, ``actor/saturated``: the deterministic actor on the collected states (mean |a| and
+  the share of outputs beyond 0.99);
+- ``critic/q_scripted`` - ``critic/q_actor`` = ``critic/q_gap``: the first critic's value of the
+  :class:`~blockrl.envs.scripted.ScriptedPusher`'s actions against the actor's own on the same states; a critic
+  that has learned what pushing does rates the pusher higher (``q_gap > 0``) while the actor is still poor.
+
+The critic's TD error (``critic/td_error``, mean |Q - target| over the iteration's updates) is logged by the
+trainer from ``TD3Loss.value_loss``.
+"""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+
+MOVED_M = 0.02
+
+
+def moved_share(data: TensorDictBase, moved_m: float = MOVED_M) -> float:
+    """Share of the episodes in a collector batch ``[n_envs, T]`` that moved an object more than ``moved_m``
+    (xy, from the episode's first position); episodes are cut at ``("next", "done")``."""
+    start = data.get("achieved_goal")
+    after = data.get(("next", "achieved_goal"))
+    done = data.get(("next", "done")).reshape(data.shape)
+    moved = []
+    for env in range(data.shape[0]):
+        begin = 0
+        ends = torch.nonzero(done[env]).flatten().tolist() or [data.shape[1] - 1]
+        for end in ends:
+            shift = (after[env, begin:end + 1] - start[env, begin]).norm(dim=-1)  # [steps, K]
+            moved.append(bool(shift.max() > moved_m))
+            begin = end + 1
+    return sum(moved) / max(len(moved), 1)
+
+
+@torch.no_grad()
+def actor_critic_probe(loss, data: TensorDictBase, action_scale: float, normalizer=None, max_states: int = 256) -> dict:
+    """Actor saturation and the critic's value of scripted against actor actions on ``data``'s states.
+
+    ``loss`` is the run's :class:`~blockrl.train.train.TD3HERLoss`; ``data`` a collector batch with the env's
+    ground-truth keys (``object_pos``, ``desired_goal``, ``ee_pos``) beside the slots; ``normalizer`` the run's
+    :class:`~blockrl.policies.normalizer.SlotNormalizer` when it normalises the networks' inputs.
+    """
+    from blockrl.envs.scripted import ScriptedPusher
+
+    flat = data.reshape(-1)
+    if flat.numel() > max_states:
+        flat = flat[torch.linspace(0, flat.numel() - 1, max_states).long()]
+    device = next(loss.parameters()).device
+    obs = flat.select(*loss.actor_network.in_keys).to(device)
+    if normalizer is not None:
+        obs = normalizer.normalize(obs, loss.actor_network.in_keys)
+    with loss.actor_network_params.to_module(loss.actor_network):
+        actor_action = loss.actor_network(obs.clone(False)).get(loss.tensor_keys.action)
+    scripted = ScriptedPusher(action_scale=action_scale)(
+        flat.select("object_pos", "desired_goal", "ee_pos").to("cpu")).get("action")
+    out = {"actor/mean_abs_action": actor_action.abs().mean().item(),
+           "actor/saturated": (actor_action.abs() > 0.99).float().mean().item()}
+    for name, action in (("actor", actor_action), ("scripted", scripted)):
+        q = loss._detached_q(obs.clone(False).set(loss.tensor_keys.action, action.to(actor_action)))[0]
+        out[f"critic/q_{name}"] = q.mean().item()
+    out["critic/q_gap"] = out["critic/q_scripted"] - out["critic/q_actor"]
+    return out

@@ -1,0 +1,129 @@
+"""The RL learning instruments (moved share, actor saturation, critic probe), the slot normaliser and the device
+setting of blockrl-train."""
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from blockrl.policies.normalizer import NormalizedActor, SlotNormalizer
+from blockrl.train.diagnostics import actor_critic_probe, moved_share
+from blockrl.utils.io import resolve_device
+from test_train import _loss, make_cfg
+
+torch.set_num_threads(1)
+
+
+def test_normalizer_matches_numpy_statistics_and_clips():
+    g = torch.Generator().manual_seed(0)
+    a = torch.randn(40, 3, 5, generator=g) * torch.tensor([1.0, 10.0, 0.1, 0.0, 2.0]) + 3.0
+    b = torch.randn(25, 3, 5, generator=g) + 3.0
+    b[..., 3] = 3.0  # feature 3 is constant: it must map to 0, not blow up
+    norm = SlotNormalizer(5, clip=5.0, eps=1e-2)
+    norm.update(a)
+    norm.update(b)
+    flat = torch.cat([a, b]).reshape(-1, 5).double().numpy()
+    mean, std = norm.stats()
+    np.testing.assert_allclose(mean.numpy(), flat.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(std.numpy(), np.maximum(flat.std(0), 1e-2), rtol=1e-4)
+    y = norm(torch.cat([a, b]))
+    assert y.abs().max() <= 5.0 and torch.allclose(y[..., 3], torch.zeros(()), atol=1e-6)
+    far = torch.full((1, 3, 5), 1e6)
+    assert (norm(far) == 5.0).all()
+
+
+def test_normalizer_is_identity_before_data_and_commutes_with_slot_permutation():
+    norm = SlotNormalizer(4)
+    x = torch.randn(6, 3, 4)
+    assert torch.equal(norm(x), x.clamp(-5, 5))
+    norm.update(torch.randn(50, 3, 4) * 3 + 1)
+    perm = torch.tensor([2, 0, 1])
+    torch.testing.assert_close(norm(x[:, perm]), norm(x)[:, perm])
+    with pytest.raises(ValueError, match="feature size"):
+        norm.update(torch.randn(2, 3, 5))
+
+
+def test_normalized_actor_feeds_normalised_slots_and_leaves_the_tensordict_alone():
+    loss, actor = _loss()
+    norm = SlotNormalizer(4)
+    norm.update(torch.randn(100, 3, 4) * 4 + 2)
+    td = TensorDict({"slots": torch.randn(5, 3, 4), "goal_slots": torch.randn(5, 3, 4)}, [5])
+    before = td.clone()
+    out = NormalizedActor(actor, norm)(td)
+    assert torch.equal(out["slots"], before["slots"]) and torch.equal(out["goal_slots"], before["goal_slots"])
+    expected = actor(norm.normalize(before, ["slots", "goal_slots"]))["action"]
+    torch.testing.assert_close(out["action"], expected)
+
+
+def _episodes_batch():
+    """2 envs x 4 steps, 1 object. Env 0: one episode whose object moves 3 cm. Env 1: an episode ending at step 1
+    after a 1 cm move, then one that moves 2.5 cm."""
+    start = torch.zeros(2, 4, 1, 2)
+    after = torch.zeros(2, 4, 1, 2)
+    after[0, 2:, 0, 0] = 0.03
+    after[1, 0:2, 0, 1] = 0.01
+    start[1, 2:, 0] = torch.tensor([0.1, 0.1])
+    after[1, 2:, 0] = torch.tensor([0.1, 0.1])
+    after[1, 3, 0, 0] += 0.025
+    done = torch.zeros(2, 4, 1, dtype=torch.bool)
+    done[:, -1] = True
+    done[1, 1] = True
+    return TensorDict({"achieved_goal": start, "next": {"achieved_goal": after, "done": done}}, [2, 4])
+
+
+def test_moved_share_counts_episodes_cut_at_done():
+    assert moved_share(_episodes_batch()) == pytest.approx(2 / 3)
+    assert moved_share(_episodes_batch(), moved_m=0.028) == pytest.approx(1 / 3)
+
+
+def test_actor_critic_probe_scores_scripted_against_actor_actions():
+    loss, _ = _loss()
+    n = 12
+    s = torch.randn(n, 3, 4)
+    data = TensorDict({"slots": s, "goal_slots": s.flip(0), "object_pos": torch.rand(n, 1, 3) * 0.2,
+                       "desired_goal": torch.rand(n, 1, 2) * 0.2, "ee_pos": torch.rand(n, 3) * 0.2}, [n])
+    out = actor_critic_probe(loss, data, action_scale=0.125)
+    assert out["critic/q_gap"] == pytest.approx(out["critic/q_scripted"] - out["critic/q_actor"])
+    assert 0.0 <= out["actor/saturated"] <= 1.0 and 0.0 <= out["actor/mean_abs_action"] <= 1.0
+    with torch.no_grad():  # the actor's value by hand, with the first critic
+        action = loss.actor_network(data.select("slots", "goal_slots").clone())["action"]
+        q = loss._detached_q(data.select("slots", "goal_slots").clone().set("action", action))[0]
+    assert out["critic/q_actor"] == pytest.approx(q.mean().item(), abs=1e-6)
+
+
+def test_train_csv_logs_the_instruments_and_a_normalised_run_resumes_exactly(tmp_path):
+    from blockrl.train.eval import load_run
+    from blockrl.train.train import Trainer
+    from blockrl.utils.logging import RunLogger
+
+    (tmp_path / "a").mkdir()
+    logger = RunLogger(tmp_path / "a", "train", use_wandb=False)
+    full = Trainer(make_cfg(frames=48, normalize_slots=True), tmp_path / "a", logger=logger)
+    full.run(progress=False)
+    logger.close()
+    header = (tmp_path / "a" / "train.csv").read_text().splitlines()[0].split(",")
+    for col in ("explore/moved_share", "actor/mean_abs_action", "actor/saturated", "critic/td_error",
+                "critic/q_scripted", "critic/q_actor", "critic/q_gap"):
+        assert col in header
+    assert full.normalizer.count > 0
+    part = Trainer(make_cfg(frames=24, normalize_slots=True), tmp_path / "b")
+    part.run(progress=False)
+    resumed = Trainer(make_cfg(frames=48, normalize_slots=True), tmp_path / "b")
+    resumed.run(resume=True, progress=False)
+    for k, v in full.normalizer.state_dict().items():
+        torch.testing.assert_close(resumed.normalizer.state_dict()[k], v, rtol=0, atol=0)
+    for k, v in full.loss.state_dict().items():
+        torch.testing.assert_close(resumed.loss.state_dict()[k], v, rtol=0, atol=0, msg=k)
+    _, _, actor, _ = load_run(tmp_path / "a")  # blockrl-eval acts on normalised slots too
+    assert isinstance(actor, NormalizedActor) and torch.equal(actor.normalizer.total, full.normalizer.total)
+    with pytest.raises(ValueError, match="normalize_slots"):
+        Trainer(make_cfg(frames=72, normalize_slots=False), tmp_path / "a").load()
+
+
+def test_device_setting_is_checked():
+    assert resolve_device("cpu") == torch.device("cpu")
+    assert resolve_device("auto").type in ("cpu", "cuda")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="CUDA is not available"):
+            resolve_device("cuda")
+    with pytest.raises(ValueError, match="not a device"):
+        resolve_device("gpu0")
