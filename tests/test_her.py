@@ -199,3 +199,49 @@ def test_reward_scale_multiplies_the_recomputed_reward_only():
     a, b = plain.sample(64), scaled.sample(64)
     torch.testing.assert_close(b["next", "reward"], 5.12 * a["next", "reward"])
     assert torch.equal(a["next", "is_success"], b["next", "is_success"])
+
+
+def _episode(T, shift):
+    """One 1-object episode of T steps whose object ends ``shift`` metres (x) from its start."""
+    pos = torch.zeros(T, 1, 2)
+    after = pos.clone()
+    after[-1, 0, 0] = shift
+    done = torch.zeros(T, 1, dtype=torch.bool)
+    done[-1] = True
+    return TensorDict({"slots": torch.zeros(T, 3, 4), "goal_slots": torch.zeros(T, 3, 4), "achieved_goal": pos,
+                       "desired_goal": torch.ones(T, 1, 2), "action": torch.zeros(T, 3),
+                       "next": {"slots": torch.zeros(T, 3, 4), "achieved_goal": after, "reward": -torch.ones(T, 1),
+                                "is_success": torch.zeros(T, 1, dtype=torch.bool), "done": done,
+                                "terminated": torch.zeros(T, 1, dtype=torch.bool), "truncated": done}}, [T])
+
+
+def test_moved_fraction_draws_that_share_from_episodes_that_moved_an_object():
+    T = 4
+    buf = HERReplayBuffer(40 * T, T, her_ratio=0.0, moved_fraction=0.5, seed=0)
+    for i in range(20):  # episodes 3 and 11 move their object 3 cm, episode 7 only 1 cm
+        buf.add_episode(_episode(T, 0.03 if i in (3, 11) else 0.01 if i == 7 else 0.0))
+    assert buf.moved.nonzero().flatten().tolist() == [3, 11]
+    ep = buf.sample(400)["episode"]
+    from_moved = torch.isin(ep, torch.tensor([3, 11])).float().mean().item()
+    assert 0.5 <= from_moved <= 0.5 + 0.5 * 2 / 20 + 0.05  # the forced half plus their share of the uniform half
+    # no moved episode stored: plain uniform sampling, the same stream as moved_fraction=0
+    a = HERReplayBuffer(40 * T, T, her_ratio=0.0, moved_fraction=0.5, seed=1)
+    b = HERReplayBuffer(40 * T, T, her_ratio=0.0, seed=1)
+    for buf_ in (a, b):
+        for _ in range(5):
+            buf_.add_episode(_episode(T, 0.0))
+    assert torch.equal(a.sample(32)["episode"], b.sample(32)["episode"])
+    with pytest.raises(ValueError, match="moved_fraction"):
+        HERReplayBuffer(40 * T, T, moved_fraction=1.0)
+
+
+def test_moved_flags_are_restored_from_the_stored_positions():
+    T = 4
+    buf = HERReplayBuffer(10 * T, T, her_ratio=0.0, moved_fraction=0.25, seed=0)
+    for i in range(6):
+        buf.add_episode(_episode(T, 0.05 if i % 2 else 0.0))
+    state = buf.state_dict()
+    other = HERReplayBuffer(10 * T, T, her_ratio=0.0, moved_fraction=0.25, seed=0)
+    other.load_state_dict(state)
+    assert torch.equal(other.moved, buf.moved) and other.moved.sum() == 3
+    assert torch.equal(other.sample(16)["episode"], buf.sample(16)["episode"])

@@ -86,7 +86,7 @@ def test_actor_critic_probe_scores_scripted_against_actor_actions():
     assert 0.0 <= out["actor/saturated"] <= 1.0 and 0.0 <= out["actor/mean_abs_action"] <= 1.0
     with torch.no_grad():  # the actor's value by hand, with the first critic
         action = loss.actor_network(data.select("slots", "goal_slots").clone())["action"]
-        q = loss._detached_q(data.select("slots", "goal_slots").clone().set("action", action))[0]
+        q = loss._detached_q(data.select("slots", "goal_slots").clone().set("action", action))
     assert out["critic/q_actor"] == pytest.approx(q.mean().item(), abs=1e-6)
 
 

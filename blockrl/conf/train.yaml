@@ -46,6 +46,7 @@ rl:
     end_epochs: null           # null: 10 * (num_objects + 1)
   normalize_slots: false       # running mean/std (clipped to +-5) of slot features before the networks (ECRL)
   her_ratio: 0.3               # fraction of relabelled goals per batch
+  moved_fraction: 0.0          # share of every batch from episodes that moved an object > 2 cm (0: uniform)
   her_goal_source: null        # null: "encoder" for encoder=state, "future_slots" (the future step's slots) for images
   utd_ratio: 0.5               # gradient steps per env transition
   policy_delay: 2

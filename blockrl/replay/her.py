@@ -101,15 +101,22 @@ class HERReplayBuffer:
         goal_source: ``"future_slots"`` or ``"encoder"`` (then ``goal_fn`` is required), see the module doc.
         reward_scale: the recomputed reward (Eq. 11, metres) is multiplied by this for training (ECRL trains on
             ``2 * r / 0.39``: distances over the table's half-diagonal, times 2; evaluation reports Eq. 11 itself).
+        moved_fraction: share of each batch drawn from episodes in which some object moved more than
+            ``moved_threshold`` metres (xy, from its start), when there are any; the rest is drawn uniformly. Push
+            rewards only change on contact, and few exploratory episodes touch an object, so uniform batches hold
+            almost no transition from which a critic can learn what pushing does (in the spirit of Zhao and
+            Tresp's 2018 energy-based prioritisation for HER). 0 (the default) is uniform sampling.
         seed: seeds the sampling generator (saved and restored with :meth:`state_dict`).
     """
 
     def __init__(self, capacity: int, max_episode_steps: int, her_ratio: float = 0.3, success_radius: float = 0.04,
                  goal_source: str = "future_slots", goal_fn: Callable[[TensorDictBase], torch.Tensor] | None = None,
                  keys: Sequence = DEFAULT_KEYS, seed: int = 0, device: str | torch.device = "cpu",
-                 reward_scale: float = 1.0) -> None:
+                 reward_scale: float = 1.0, moved_fraction: float = 0.0, moved_threshold: float = 0.02) -> None:
         if not 0.0 <= her_ratio <= 1.0:
             raise ValueError(f"her_ratio must be in [0, 1], got {her_ratio}")
+        if not 0.0 <= moved_fraction < 1.0:
+            raise ValueError(f"moved_fraction must be in [0, 1), got {moved_fraction}")
         if goal_source not in GOAL_SOURCES:
             raise ValueError(f"goal_source must be one of {GOAL_SOURCES}, got {goal_source!r}")
         if goal_source == "encoder" and goal_fn is None:
@@ -126,6 +133,8 @@ class HERReplayBuffer:
         self.assembler = EpisodeAssembler(keys)
         self.storage = LazyTensorStorage(self.max_episodes, device=device)
         self.lengths = torch.zeros(self.max_episodes, dtype=torch.long)
+        self.moved_fraction, self.moved_threshold = float(moved_fraction), float(moved_threshold)
+        self.moved = torch.zeros(self.max_episodes, dtype=torch.bool)  # some object moved > moved_threshold
         self.cursor = 0
         self.num_episodes = 0
         self.generator = torch.Generator().manual_seed(seed)
@@ -151,10 +160,29 @@ class HERReplayBuffer:
             episode = torch.cat([episode, pad], 0)
         self.storage.set(self.cursor, episode)  # sequential writes: the storage's length stays right
         self.lengths[self.cursor] = n
+        self.moved[self.cursor] = self._moved(episode[:n])
         self.cursor = (self.cursor + 1) % self.max_episodes
         self.num_episodes += 1
 
+    def _moved(self, episode: TensorDictBase) -> torch.Tensor:
+        """Whether some object of ``episode [L]`` (or of each episode of ``[E, L]``) moved more than the
+        threshold from its start position."""
+        start = episode.get("achieved_goal")[..., :1, :, :]
+        shift = goal_distances(episode.get(("next", "achieved_goal")), start)  # [..., L, K]
+        return (shift.flatten(-2).max(-1).values > self.moved_threshold).cpu()
+
     # ---------------------------------------------------------------- sampling
+    def _sample_episodes(self, batch_size: int, g: torch.Generator) -> torch.Tensor:
+        """Storage rows of ``batch_size`` transitions, uniform over transitions, except that ``moved_fraction`` of
+        them come from episodes that moved an object (when any is stored)."""
+        weights = self.lengths.float()
+        n_moved = round(self.moved_fraction * batch_size)
+        moved = weights * self.moved
+        if n_moved == 0 or not bool(moved.any()):
+            return torch.multinomial(weights, batch_size, replacement=True, generator=g)
+        return torch.cat([torch.multinomial(moved, n_moved, replacement=True, generator=g),
+                          torch.multinomial(weights, batch_size - n_moved, replacement=True, generator=g)])
+
     def sample(self, batch_size: int) -> TensorDictBase:
         """A batch of transitions ready for ``TD3Loss`` (``next.goal_slots`` equals ``goal_slots``).
 
@@ -164,7 +192,7 @@ class HERReplayBuffer:
         if len(self) == 0:
             raise RuntimeError("the replay buffer holds no finished episode yet")
         g = self.generator
-        ep = torch.multinomial(self.lengths.float(), batch_size, replacement=True, generator=g)
+        ep = self._sample_episodes(batch_size, g)
         lengths = self.lengths[ep]
         t = (torch.rand(batch_size, generator=g) * lengths).long().clamp_max(lengths - 1)
         her = torch.rand(batch_size, generator=g) < self.her_ratio
@@ -223,6 +251,9 @@ class HERReplayBuffer:
             data = TensorDict.from_dict(state["data"], batch_dims=2)
             self.storage.set(torch.arange(n), data)
         self.lengths = state["lengths"].clone()
+        self.moved.zero_()
+        if n:  # derived from the stored positions, so checkpoints from before the flag load too
+            self.moved[:n] = self._moved(self.storage[:n])
         self.cursor = int(state["cursor"])
         self.num_episodes = int(state["num_episodes"])
         self.generator.set_state(state["generator"])

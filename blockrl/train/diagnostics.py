@@ -63,7 +63,7 @@ def actor_critic_probe(loss, data: TensorDictBase, action_scale: float, normaliz
     out = {"actor/mean_abs_action": actor_action.abs().mean().item(),
            "actor/saturated": (actor_action.abs() > 0.99).float().mean().item()}
     for name, action in (("actor", actor_action), ("scripted", scripted)):
-        q = loss._detached_q(obs.clone(False).set(loss.tensor_keys.action, action.to(actor_action)))[0]
+        q = loss._detached_q(obs.clone(False).set(loss.tensor_keys.action, action.to(actor_action)))
         out[f"critic/q_{name}"] = q.mean().item()
     out["critic/q_gap"] = out["critic/q_scripted"] - out["critic/q_actor"]
     return out

@@ -196,9 +196,11 @@ class TD3HERLoss(TD3Loss):
         return self
 
     def _detached_q(self, td) -> torch.Tensor:
-        """``[num_qvalue_nets, B]`` values of ``td``'s action under the critics, gradients to the action only."""
-        q_td = td.select(*self.qvalue_network.in_keys, strict=False).expand(self.num_qvalue_nets, *td.batch_size)
-        q = self._vmap_qvalue_network00(q_td, self._cached_detach_qvalue_network_params)
+        """``[B]`` values of ``td``'s action under the first critic (TD3's actor objective), gradients to the
+        action only; evaluating the twin as well, as ``TD3Loss`` does, doubles the actor step's critic cost."""
+        q_td = td.select(*self.qvalue_network.in_keys, strict=False)
+        with self._cached_detach_qvalue_network_params[0].to_module(self.qvalue_network):
+            q = self.qvalue_network(q_td)
         return q.get(self.tensor_keys.state_action_value).squeeze(-1)
 
     def actor_loss(self, tensordict) -> tuple[torch.Tensor, dict]:
@@ -208,11 +210,11 @@ class TD3HERLoss(TD3Loss):
         action = td.get(self.tensor_keys.action)
         q = self._detached_q(td)
         penalty = action.pow(2).mean(-1)
-        loss = self._reduce_loss(-q[0] + self.action_l2 * penalty, tensordict=tensordict, weights=None)
+        loss = self._reduce_loss(-q + self.action_l2 * penalty, tensordict=tensordict, weights=None)
         info = {"state_action_value_actor": q.detach(), "action_penalty": penalty.mean().detach()}
         demo = tensordict.get("demo", None)
         if self.bc_weight > 0 and demo is not None and bool(demo.any()):
-            bc, kept = self._bc_loss(tensordict, action, q[0].detach(), demo.reshape(-1))
+            bc, kept = self._bc_loss(tensordict, action, q.detach(), demo.reshape(-1))
             loss = loss + self.bc_weight * bc
             info.update(bc_loss=bc.detach(), bc_kept=kept)
         return loss, info
@@ -223,7 +225,7 @@ class TD3HERLoss(TD3Loss):
         keep = demo
         if self.bc_q_filter:
             with torch.no_grad():
-                keep = demo & (self._detached_q(tensordict)[0] > q_actor)
+                keep = demo & (self._detached_q(tensordict) > q_actor)
         err = (action - tensordict.get(self.tensor_keys.action)).pow(2).sum(-1)
         n_demo = demo.sum().clamp_min(1)
         return (err * keep).sum() / n_demo, keep.sum() / n_demo
@@ -333,7 +335,8 @@ class Trainer:
             goal_fn = lambda s: enc.encode_goal(s["desired_goal"], s["object_factors"], s["object_pos"])  # noqa: E731
         buffer = functools.partial(HERReplayBuffer, max_episode_steps=self.T, her_ratio=float(rl["her_ratio"]),
                                    success_radius=self.radius, goal_source=goal_source, goal_fn=goal_fn, keys=keys,
-                                   reward_scale=float(rl.get("reward_scale", 1.0)), device=self.device)
+                                   reward_scale=float(rl.get("reward_scale", 1.0)), device=self.device,
+                                   moved_fraction=float(rl.get("moved_fraction") or 0.0))
         buffer_size = int(per_objects(rl["buffer_size"], self.num_objects, "rl.buffer_size"))
         self.buffer = buffer(max(buffer_size, self.T), seed=self.seed)
         demo_eps = int(rl.get("demo_episodes") or 0)
