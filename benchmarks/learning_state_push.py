@@ -1,11 +1,14 @@
-"""Learning benchmark: TD3 + HER with ``encoder=state`` on K-object push, EIT vs BT; prints ONE JSON object.
+"""Learning benchmark: TD3 + HER with ``encoder=state`` on K-object push (MLP, EIT, BT at 1 object; EIT, BT at
+2 objects by default); prints ONE JSON object.
 
     nice -n 10 .venv/bin/python benchmarks/learning_state_push.py --out runs/bench-learning --minutes 80
+    .venv/bin/python benchmarks/learning_state_push.py --tasks mlp:1 --minutes 30 --out runs/bench-mlp
 
-Each policy is a normal ``blockrl-train`` run (``OUT/<policy>``: checkpoint, train.csv, metrics.json; resumable)
-launched in its own process with one torch thread, side by side. A run stops at ``--frames``, when an evaluation
-reaches ``--target`` success (``rl.stop_success``), or at ``--minutes`` (``rl.max_minutes``). The JSON reports,
-per policy: the evaluation success rate (deterministic actor, ``rl.eval_episodes`` goals on the ID/train split)
+Each task is a normal ``blockrl-train`` run (``OUT/<policy>-k<objects>``: checkpoint, train.csv, metrics.json;
+resumable with ``--resume``) in its own process with one torch thread, ``--jobs`` of them side by side. A run stops
+at ``--frames`` (default: the scale's), when an evaluation reaches ``--target`` success (``rl.stop_success``;
+default 0.9 for 1 object and 0.7 for 2 or more), or at ``--minutes`` (``rl.max_minutes``). The JSON reports,
+per task: the evaluation success rate (deterministic actor, ``rl.eval_episodes`` goals on the ID/train split)
 at every evaluation and at each multiple of 10k env steps (the last evaluation at or before it), and the env
 steps and minutes at which the target was first reached (``null`` if not reached).
 """
@@ -50,14 +53,27 @@ def summarize(evals: list[dict], target: float) -> dict:
             "minutes_to_target": hit["minutes"] if hit else None}
 
 
+def parse_tasks(spec: str) -> list[tuple[str, int]]:
+    """``"mlp:1,eit:1,bt:2"`` -> ``[("mlp", 1), ("eit", 1), ("bt", 2)]``."""
+    tasks = []
+    for item in spec.split(","):
+        pol, _, k = item.strip().partition(":")
+        if pol not in ("mlp", "eit", "bt") or not k.isdigit() or int(k) < 1:
+            raise SystemExit(f"--tasks item {item!r}: expected POLICY:OBJECTS with POLICY in mlp, eit, bt")
+        tasks.append((pol, int(k)))
+    return tasks
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="runs/bench-learning")
-    ap.add_argument("--policies", default="eit,bt")
-    ap.add_argument("--num-objects", type=int, default=1)
-    ap.add_argument("--frames", type=int, default=200_000)
+    ap.add_argument("--tasks", default="mlp:1,eit:1,bt:1,eit:2,bt:2",
+                    help="POLICY:OBJECTS runs, each in OUT/POLICY-kOBJECTS")
+    ap.add_argument("--jobs", type=int, default=2, help="runs side by side (one torch thread each)")
+    ap.add_argument("--frames", type=int, default=None, help="env steps per run (default: the scale's frames)")
     ap.add_argument("--minutes", type=float, default=80.0)
-    ap.add_argument("--target", type=float, default=0.9)
+    ap.add_argument("--target", type=float, default=None, help="success to reach (default 0.9 for 1 object, 0.7 "
+                                                                 "for more)")
     ap.add_argument("--scale", default="small")
     ap.add_argument("--resume", action="store_true", help="continue the runs already in --out")
     ap.add_argument("--summarize", action="store_true",
@@ -66,29 +82,39 @@ def main() -> None:
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    procs = {}
+    tasks = parse_tasks(args.tasks)
+    target = {t: args.target if args.target is not None else (0.9 if t[1] == 1 else 0.7) for t in tasks}
+    commands = {}
+    for pol, k in tasks:
+        frames = [f"frames={args.frames}"] if args.frames else []
+        commands[(pol, k)] = [
+            sys.executable, "-m", "blockrl.train.train", "encoder=state", f"policy={pol}", f"env.num_objects={k}",
+            f"scale={args.scale}", *frames, f"out={out / f'{pol}-k{k}'}", f"rl.stop_success={target[(pol, k)]}",
+            f"rl.max_minutes={args.minutes}", "wandb=false", "progress=false", "threads=1",
+            f"resume={str(args.resume).lower()}", *args.overrides]
     t0 = time.time()
-    for pol in ([] if args.summarize else args.policies.split(",")):
-        cmd = [sys.executable, "-m", "blockrl.train.train", "encoder=state", f"policy={pol}",
-               f"env.num_objects={args.num_objects}", f"scale={args.scale}", f"frames={args.frames}",
-               f"out={out / pol}", f"rl.stop_success={args.target}", f"rl.max_minutes={args.minutes}",
-               "wandb=false", "progress=false", "threads=1", f"resume={str(args.resume).lower()}", *args.overrides]
-        log = open(out / f"{pol}.log", "w")
-        procs[pol] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), log, cmd)
-    codes = {}
-    for pol, (p, log, _) in procs.items():
-        codes[pol] = p.wait()
-        log.close()
-    result = {"benchmark": "learning_state_push", "num_objects": args.num_objects, "target": args.target,
-              "scale": args.scale, "overrides": args.overrides,
+    codes, running, pending = {}, {}, [] if args.summarize else list(tasks)
+    while pending or running:
+        while pending and len(running) < max(1, args.jobs):
+            task = pending.pop(0)
+            log = open(out / f"{task[0]}-k{task[1]}.log", "w")
+            running[task] = (subprocess.Popen(commands[task], stdout=log, stderr=subprocess.STDOUT), log)
+        time.sleep(2)
+        for task, (proc, log) in list(running.items()):
+            if proc.poll() is not None:
+                codes[task] = proc.returncode
+                log.close()
+                del running[task]
+    result = {"benchmark": "learning_state_push", "scale": args.scale, "overrides": args.overrides,
               "wall_minutes": None if args.summarize else round((time.time() - t0) / 60, 2)}
-    for pol in args.policies.split(","):
-        metrics_path = out / pol / "metrics.json"
-        metrics = json.loads(metrics_path.read_text()) if metrics_path.exists() else {}
-        result[pol] = {**summarize(read_evals(out / pol / "train.csv"), args.target),
-                       "frames": metrics.get("frames"), "minutes": metrics.get("minutes"),
-                       "status": metrics.get("status"), "exit_code": codes.get(pol),
-                       "command": " ".join(procs[pol][2]) if pol in procs else None}
+    for pol, k in tasks:
+        run = out / f"{pol}-k{k}"
+        metrics = json.loads((run / "metrics.json").read_text()) if (run / "metrics.json").exists() else {}
+        result[f"{pol}-k{k}"] = {
+            "policy": pol, "num_objects": k, "target": target[(pol, k)],
+            **summarize(read_evals(run / "train.csv"), target[(pol, k)]),
+            "frames": metrics.get("frames"), "minutes": metrics.get("minutes"), "status": metrics.get("status"),
+            "exit_code": codes.get((pol, k)), "command": "python -m " + " ".join(commands[(pol, k)][2:])}
     if not args.summarize:
         (out / "learning_state_push.json").write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result))

@@ -44,9 +44,9 @@ rl:
     epoch_episodes: ${scale.rl.epoch_episodes}
     start_epochs: null         # null: 10 * num_objects
     end_epochs: null           # null: 10 * (num_objects + 1)
-  normalize_slots: false       # running mean/std (clipped to +-5) of slot features before the networks (ECRL)
-  her_ratio: 0.3               # fraction of relabelled goals per batch
-  moved_fraction: 0.0          # share of every batch from episodes that moved an object > 2 cm (0: uniform)
+  normalize_slots: ${scale.rl.normalize_slots}  # running mean/std (clipped to +-5) of slot features (ECRL's code)
+  her_ratio: ${scale.rl.her_ratio}            # fraction of relabelled goals per batch
+  moved_fraction: ${scale.rl.moved_fraction}    # share of every batch from episodes that moved an object > 2 cm
   her_goal_source: null        # null: "encoder" for encoder=state, "future_slots" (the future step's slots) for images
   utd_ratio: 0.5               # gradient steps per env transition
   policy_delay: 2

@@ -9,6 +9,14 @@ it, fast and with env ``render=False``. Slot order: ``[background, agent, object
   ``block_dim``. ``layout.position_blocks = (0,)``.
 - Agent slot: the end-effector position in the position block, other blocks zero.
 - Background slot: constant zeros (policies drop it).
+- ``identity`` says what the non-position blocks hold (the layout is the same in every mode):
+  ``"factors"``, the one-hot attributes above; ``"index"``, a one-hot of the object's index in the first of them
+  (zeros elsewhere), so that object i and goal object i carry the same constant tag; ``"none"``, zeros. Goal
+  slots list the objects in the same order as the state slots, so ``index`` tells every policy (and BT's
+  matching) which goal belongs to which object without the attributes. Why it exists: measured on 1-object push
+  (``policy=mlp``, 30k frames), one-hot attributes that change from episode to episode kept the actor away from
+  the object (episodes that moved it: 0-25%, eval distance 0.21 m), while position-only slots learned to push
+  (90%, 0.11 m); what RL needs from an oracle is where things are and which goal is whose.
 
 Goal slots (``encode_goal``): objects at ``desired_goal`` xy with their current height (objects rest on the
 table, so the height at the goal equals the height now; without ``object_pos`` it is ``table_height`` plus the
@@ -28,6 +36,7 @@ from torch import nn
 from blockrl.encoders.layout import SlotLayout
 from blockrl.envs.attributes import COLOR_NAMES, SHAPES, SIZE_HALF_EXTENT, SIZES
 
+IDENTITIES = ("factors", "index", "none")
 DEFAULT_FACTOR_SIZES: tuple[int, ...] = (len(SHAPES), len(SIZES), len(COLOR_NAMES))
 # EE of the parked robot (PARK_QPOS) in FrankaPushEnv's goal renders, measured with TabletopScene.ee_pos().
 PARKED_EE_POS: tuple[float, float, float] = (-0.2228, 0.0, 0.4837)
@@ -47,6 +56,7 @@ class StateEncoder(nn.Module):
         goal_ee_pos: Sequence[float] = PARKED_EE_POS,
         table_height: float = 0.0,
         size_half_extents: Sequence[float] = tuple(SIZE_HALF_EXTENT[s] for s in SIZES),
+        identity: str = "factors",
     ) -> None:
         super().__init__()
         if num_objects < 1:
@@ -68,6 +78,9 @@ class StateEncoder(nn.Module):
         self.position_scale = float(position_scale)
         self.block_dim = block_dim
         self.table_height = float(table_height)
+        if identity not in IDENTITIES:
+            raise ValueError(f"identity={identity!r}; allowed values are {list(IDENTITIES)}")
+        self.identity = identity
         self.register_buffer("position_center", torch.tensor(position_center, dtype=torch.float32), persistent=False)
         self.register_buffer("goal_ee_pos", torch.tensor(goal_ee_pos, dtype=torch.float32), persistent=False)
         self.register_buffer(
@@ -112,6 +125,17 @@ class StateEncoder(nn.Module):
             blocks.append(nn.functional.one_hot(ids, self.block_dim).float())
         return torch.cat(blocks, dim=-1)
 
+    def identity_blocks(self, object_factors: torch.Tensor) -> torch.Tensor:
+        """The non-position blocks ``[*, K, F * block_dim]`` of the object slots (see ``identity``)."""
+        blocks = self.factor_blocks(object_factors)  # validates the ids whatever the mode
+        if self.identity == "factors":
+            return blocks
+        blocks = torch.zeros_like(blocks)
+        if self.identity == "index":
+            k = self.num_objects
+            blocks[..., :k] = torch.eye(k, dtype=blocks.dtype, device=blocks.device)
+        return blocks
+
     def _assemble(self, object_pos: torch.Tensor, object_factors: torch.Tensor, ee_pos: torch.Tensor) -> torch.Tensor:
         k = self.num_objects
         if object_pos.shape[-2:] != (k, 3):
@@ -120,7 +144,7 @@ class StateEncoder(nn.Module):
             raise ValueError(f"object_factors must be [*, {k}, F] (num_objects={k}), got {tuple(object_factors.shape)}")
         lead = torch.broadcast_shapes(object_pos.shape[:-2], object_factors.shape[:-2], ee_pos.shape[:-1])
         d = self._layout.slot_dim
-        objects = torch.cat([self.position_block(object_pos), self.factor_blocks(object_factors)], dim=-1)
+        objects = torch.cat([self.position_block(object_pos), self.identity_blocks(object_factors)], dim=-1)
         agent = nn.functional.pad(self.position_block(ee_pos), (0, d - self.block_dim))
         background = objects.new_zeros(*lead, 1, d)
         return torch.cat(

@@ -8,3 +8,5 @@ position_center: [0.0, 0.0, 0.0]
 block_dim: null              # null: the widest block (15 colors)
 goal_ee_pos: [-0.2228, 0.0, 0.4837]  # agent in the goal slots: the parked robot's EE of the env's goal renders
 table_height: 0.0            # table top is z = 0 in FrankaPushEnv; used for goal heights only when object_pos is not given
+identity: index              # non-position blocks: index (object i's one-hot tag, constant), factors (one-hot
+                             # attributes), none (zeros); see blockrl/encoders/state.py for why index

@@ -22,11 +22,16 @@ rl:  # blockrl-train / blockrl-eval (conf/train.yaml, conf/eval.yaml): sizes; al
   warmup_episodes: 16
   epoch_episodes: 40
   eval_every: 10000
-  eval_episodes: 32
+  eval_episodes: 64
   eval_envs: 8
   checkpoint_every: 10000
   eval_goals: 96
   eval_seeds: 3
+  # Learning settings. The paper (Table 6) and ECRL's code disagree on the HER ratio; this scale follows what was
+  # measured to learn on 1-object push within its frames (README > RL that learns):
+  her_ratio: 0.8         # ECRL's code (n_sampled_goal=4); the paper's Table 6 says 0.3
+  normalize_slots: true  # ECRL's code normalises entity features (running mean/std, clip 5); the paper is silent
+  moved_fraction: 0.5    # not in the paper nor ECRL: half of every batch from episodes that moved an object
 encoder:  # blockrl.encoders (conf/encoder/*.yaml): SceneModel sizes
   num_slots: 5
   slot_dim: 64

@@ -27,6 +27,10 @@ rl:  # blockrl-train / blockrl-eval (conf/train.yaml, conf/eval.yaml): sizes; al
   checkpoint_every: 240
   eval_goals: 4          # blockrl-eval: goals per seed
   eval_seeds: 1
+  # learning settings, as scale=small (see there)
+  her_ratio: 0.8
+  normalize_slots: true
+  moved_fraction: 0.5
 encoder:  # blockrl.encoders (conf/encoder/*.yaml): SceneModel sizes
   num_slots: 5
   slot_dim: 32
