@@ -169,3 +169,26 @@ def test_default_goal_agent_is_the_parked_robot():
         close = getattr(scene, "close", None)
         if close is not None:
             close()
+
+
+def test_identity_modes_fill_the_static_blocks_and_keep_the_layout():
+    pos = torch.rand(4, 2, 3)
+    fac = torch.tensor([[0, 1, 3], [2, 0, 7]]).expand(4, 2, 3)
+    ee = torch.rand(4, 3)
+    full = StateEncoder(2, identity="factors")
+    index = StateEncoder(2, identity="index")
+    none = StateEncoder(2, identity="none")
+    assert full.layout == index.layout == none.layout
+    d = full.block_dim
+    a, b, c = (e.encode_state(pos, fac, ee) for e in (full, index, none))
+    for s in (a, b, c):  # positions and the agent slot never depend on the mode
+        torch.testing.assert_close(s[..., 2:, :d], a[..., 2:, :d])
+        torch.testing.assert_close(s[..., :2, :], a[..., :2, :])
+    assert torch.equal(c[..., 2:, d:], torch.zeros_like(c[..., 2:, d:]))
+    torch.testing.assert_close(b[..., 2:, d:d + 2], torch.eye(2).expand(4, 2, 2))  # object i tagged i, constant
+    assert torch.equal(b[..., 2:, d + 2:], torch.zeros_like(b[..., 2:, d + 2:]))
+    g = index.encode_goal(torch.rand(4, 2, 2), fac, pos)
+    assert torch.equal(g[..., 2:, d:], b[..., 2:, d:])  # goal object i carries object i's tag
+    assert a[..., 2:, d:].sum() == 2 * 4 * 3  # one-hot attributes: three ones per object
+    with pytest.raises(ValueError, match="identity"):
+        StateEncoder(2, identity="colour")

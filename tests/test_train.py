@@ -299,3 +299,23 @@ def test_bc_term_clones_demonstrations_only_where_the_critic_prefers_them():
     unfiltered = _loss(bc_weight=1.0, bc_q_filter=False)[0]
     bc_all, kept_all = unfiltered._bc_loss(b, b["action"] + 0.5, torch.full((8,), 1e9), b["demo"])
     assert kept_all.item() == 1.0 and bc_all.item() == pytest.approx(0.75)  # 3 dims x 0.5^2, demo rows only
+
+
+@pytest.mark.slow
+def test_default_mlp_learns_one_object_push(tmp_path):
+    """The real push task with the scale=small defaults (encoder=state policy=mlp, 1 object): within 40,000 frames
+    the deterministic actor pushes the object to its goal. Measured with seed 0: eval success 0.81 and final
+    object distance 0.035 m at 40k frames (0.031 and 0.21 m at the start; about 9 minutes on one core). The
+    bound leaves room for other CPUs' floating point; a run that does not learn stays at 0.031."""
+    from hydra import compose, initialize_config_dir
+
+    import blockrl.train.train as train_mod
+
+    conf = str(__import__("pathlib").Path(train_mod.__file__).parents[1] / "conf")
+    with initialize_config_dir(config_dir=conf, version_base="1.3"):
+        cfg = compose("train", overrides=["encoder=state", "policy=mlp", "env.num_objects=1", "scale=small",
+                                          f"out={tmp_path}", "frames=40000", "wandb=false", "progress=false",
+                                          "rl.checkpoint_every=0", "seed=0"])
+    m = train_mod._main(cfg)
+    assert m["frames"] == 40000
+    assert m["final_eval"]["success_rate"] >= 0.4 and m["final_eval"]["avg_obj_dist"] < 0.12, m
