@@ -172,6 +172,10 @@ class HERReplayBuffer:
         return (shift.flatten(-2).max(-1).values > self.moved_threshold).cpu()
 
     # ---------------------------------------------------------------- sampling
+    def _stored(self, keys) -> TensorDictBase:
+        """The stored episodes' ``keys`` alone (a view; indexing it gathers only those entries)."""
+        return self.storage._storage.select(*keys)
+
     def _sample_episodes(self, batch_size: int, g: torch.Generator) -> torch.Tensor:
         """Storage rows of ``batch_size`` transitions, uniform over transitions, except that ``moved_fraction`` of
         them come from episodes that moved an object (when any is stored)."""
@@ -203,7 +207,8 @@ class HERReplayBuffer:
         sample = self.storage[ep, t].clone()
         if her.any():
             rows = her.nonzero().squeeze(-1)
-            fut = self.storage[ep[rows], goal_t[rows]]
+            future_keys = [("next", "achieved_goal")] + [("next", "slots")] * (self.goal_source == "future_slots")
+            fut = self._stored(future_keys)[ep[rows], goal_t[rows]]
             desired = sample.get("desired_goal")
             desired[rows] = fut.get(("next", "achieved_goal")).to(desired.dtype)
             sample.set("desired_goal", desired)
@@ -212,8 +217,7 @@ class HERReplayBuffer:
                 goal_slots[rows] = fut.get(("next", "slots")).to(goal_slots.dtype)
                 sample.set("goal_slots", goal_slots)
             else:
-                sub = sample[rows]
-                new = self.goal_fn(sub)
+                new = self.goal_fn(sample[rows])
                 goal_slots = sample.get("goal_slots")
                 goal_slots[rows] = new.to(goal_slots.dtype)
                 sample.set("goal_slots", goal_slots)
