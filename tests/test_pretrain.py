@@ -33,7 +33,8 @@ def test_run_writes_checkpoint_metrics_and_log(tmp_path):
     metrics = pretrain.run(cfg_for(tmp_path, "steps=4", "ckpt_every=2", "eval_every=2", "encoder=osrt"))
     on_disk = json.loads((tmp_path / "metrics.json").read_text())
     assert on_disk["status"] == "finished" and on_disk["step"] == 4 and on_disk["encoder"] == "osrt"
-    for k in ("train_loss", "train_psnr", "eval_psnr", "eval_fg_ari", "steps_per_s"):
+    for k in ("train_loss", "train_psnr", "eval_psnr", "eval_fg_ari", "eval_obj_fg_ari", "eval_obj_pixels_in_object_slots",
+              "steps_per_s"):
         assert k in on_disk and on_disk[k] == on_disk[k]  # present and not nan
     assert metrics["layout"]["num_blocks"] is None
     model = load_scene_model(tmp_path / "checkpoint.pt")
@@ -145,3 +146,52 @@ def test_pretrain_on_generated_clevr3d_without_agent_slot(tmp_path):
     a, b, c = d.train_batch(5), d.train_batch(5), d.train_batch(6)
     assert all(torch.equal(a[k], b[k]) for k in a.keys())
     assert not torch.equal(a["target_origins"], c["target_origins"])
+
+
+class _StubModel(torch.nn.Module):
+    """encode/render stand-ins: every ray's slot weights are the one-hot of a given assignment."""
+
+    def __init__(self, assign, num_slots=5):
+        super().__init__()
+        from blockrl.encoders.layout import SlotLayout
+
+        self.assign, self.n = assign, num_slots
+        self.layout = SlotLayout(num_slots=num_slots, slot_dim=4, background=(0,), agent=(1,), objects=(2, 3, 4))
+
+    def encode(self, pixels, extrinsics, intrinsics):
+        return torch.zeros(pixels.shape[0], self.n, 4)
+
+    def render(self, slots, origins, dirs, chunk=None):
+        w = torch.nn.functional.one_hot(self.assign, self.n).float()
+        return torch.zeros(*self.assign.shape, 3), w
+
+
+class _StubData:
+    def __init__(self, seg):
+        self.seg = seg
+
+    def eval_batches(self, scenes, batch_size):
+        b, r = self.seg.shape
+        yield {"input_pixels": torch.zeros(b, 1, 2, 2, 3), "input_extrinsics": torch.zeros(b, 1, 4, 4),
+               "input_intrinsics": torch.zeros(b, 1, 3, 3), "target_origins": torch.zeros(b, r, 3),
+               "target_dirs": torch.zeros(b, r, 3), "target_rgb": torch.zeros(b, r, 3), "target_seg": self.seg}
+
+
+def test_evaluation_reports_object_only_ari_and_object_pixels_in_object_slots():
+    from omegaconf import OmegaConf
+    from sklearn.metrics import adjusted_rand_score
+
+    from blockrl.train.pretrain import evaluate
+
+    # scene 0: two objects (ids 2, 3) split over slots 2 and 3 except one pixel of id 3 owned by the background
+    # slot; scene 1: one object entirely in the agent slot
+    seg = torch.tensor([[0, 1, 2, 2, 3, 3, 3, 0], [0, 0, 1, 2, 2, 2, 1, 0]])
+    assign = torch.tensor([[0, 1, 2, 2, 3, 3, 0, 0], [0, 0, 1, 1, 1, 1, 1, 0]])
+    cfg = OmegaConf.create({"eval_scenes": 2, "batch_size": 2, "render_chunk": 8})
+    out = evaluate(_StubModel(assign), _StubData(seg), cfg, torch.device("cpu"), None)
+    assert out["eval_obj_pixels_in_object_slots"] == pytest.approx(4 / 8)
+    obj = seg[0] >= 2
+    expected = adjusted_rand_score(seg[0][obj].numpy(), assign[0][obj].numpy())
+    # scene 1 has a single object in a single slot: ARI of one cluster against one cluster
+    ref1 = adjusted_rand_score(seg[1][seg[1] >= 2].numpy(), assign[1][seg[1] >= 2].numpy())
+    assert out["eval_obj_fg_ari"] == pytest.approx((expected + ref1) / 2)

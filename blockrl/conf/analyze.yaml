@@ -32,4 +32,4 @@ kmeans:
 figures:
   scenes: 2
   views: 3
-curves: [recon, mask_bg, mask_agent, psnr, eval_psnr, eval_fg_ari]  # pretrain.csv columns drawn (Fig. 11)
+curves: [recon, mask_bg, mask_agent, psnr, eval_psnr, eval_fg_ari, eval_obj_fg_ari, eval_obj_pixels_in_object_slots]  # pretrain.csv columns drawn (Fig. 11; when objects appear)

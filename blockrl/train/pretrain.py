@@ -192,23 +192,36 @@ def weights_digest(model: torch.nn.Module) -> str:
 # --- evaluation --------------------------------------------------------------------------------------------
 @torch.no_grad()
 def evaluate(model: SceneModel, data: StepData, cfg: DictConfig, device, amp_dtype) -> dict:
-    """PSNR on novel views of test scenes (and FG-ARI of the mixer weights, background excluded)."""
+    """PSNR on novel views of test scenes, FG-ARI of the mixer weights (background excluded), and what shows when
+    objects appear: object-only FG-ARI (background and agent excluded) and the share of object pixels whose
+    strongest slot is one of the layout's object slots (for OSRT, whose slots have no roles, the layout's roles
+    are nominal)."""
+    from blockrl.envs.attributes import AGENT_ID, BACKGROUND_ID, OBJECT_ID_OFFSET
     from blockrl.metrics.ari import fg_ari, mean_ignoring_nan
 
     was = model.training
     model.eval()
-    mse, aris = [], []
+    object_slots = torch.tensor(model.layout.objects, dtype=torch.long)
+    mse, aris, obj_aris, owned, obj_pixels = [], [], [], 0, 0
     for batch in data.eval_batches(int(cfg.eval_scenes), int(cfg.batch_size)):
         b = _to(batch, device)
         with torch.autocast(device.type, dtype=amp_dtype or torch.float32, enabled=amp_dtype is not None):
             slots = model.encode(b["input_pixels"], b["input_extrinsics"], b["input_intrinsics"])
             rgb, w = model.render(slots, b["target_origins"], b["target_dirs"], chunk=int(cfg.render_chunk))
         mse.append((rgb.float() - b["target_rgb"].float()).pow(2).flatten(1).mean(1).cpu())
-        aris.append(fg_ari(w.float().cpu(), b["target_seg"].cpu()))
+        w, seg = w.float().cpu(), b["target_seg"].cpu()
+        aris.append(fg_ari(w, seg))
+        obj_aris.append(fg_ari(w, seg, ignore_ids=(BACKGROUND_ID, AGENT_ID)))
+        on_object = seg.long() >= OBJECT_ID_OFFSET
+        owned += int(torch.isin(w.argmax(-1), object_slots)[on_object].sum())
+        obj_pixels += int(on_object.sum())
     model.train(was)
     mse = torch.cat(mse)
     return {"eval_psnr": float((-10 * torch.log10(mse.clamp_min(1e-10))).mean()),
-            "eval_fg_ari": mean_ignoring_nan(torch.cat(aris)), "eval_scenes": int(mse.numel())}
+            "eval_fg_ari": mean_ignoring_nan(torch.cat(aris)),
+            "eval_obj_fg_ari": mean_ignoring_nan(torch.cat(obj_aris)),
+            "eval_obj_pixels_in_object_slots": owned / obj_pixels if obj_pixels else float("nan"),
+            "eval_scenes": int(mse.numel())}
 
 
 # --- the run -----------------------------------------------------------------------------------------------
