@@ -374,3 +374,38 @@ def test_resume_after_sigkill(tmp_path):
     generate_dataset(cfg, root, seed=3, chunk_size=5, progress=False)  # takes over the dead run's lock
     generate_dataset(cfg, tmp_path / "ref", seed=3, progress=False)
     _assert_identical(root, tmp_path / "ref")
+
+
+def test_pixel_shares_match_a_direct_count():
+    from blockrl.data.stats import pixel_shares
+
+    g = torch.Generator().manual_seed(0)
+    seg = torch.randint(0, 5, (3, 2, 8, 8), generator=g, dtype=torch.uint8)
+    seg[0, 1] = 0  # a view without any object
+    out = pixel_shares(seg, chunk=2)
+    s = seg.numpy()
+    assert out["background"] == pytest.approx((s == 0).mean())
+    assert out["agent"] == pytest.approx((s == 1).mean())
+    assert out["objects"] == pytest.approx((s >= 2).mean())
+    sizes = [int((s[i, v] == k).sum()) for i in range(3) for v in range(2) for k in (2, 3, 4) if (s[i, v] == k).any()]
+    assert out["median_object_pixels"] == pytest.approx(float(np.median(sizes)), abs=0.5)  # torch: lower median
+    assert out["visible_objects_per_view"] == pytest.approx(len(sizes) / 6)
+    with pytest.raises(ValueError, match="segmentation"):
+        pixel_shares(seg[0])
+
+
+def test_manifest_records_pixel_shares_and_preview_prints_them(franka_ds, capsys, tmp_path):
+    from blockrl.data.preview import main as preview
+    from blockrl.data.stats import pixel_shares
+    from blockrl.data.storage import load_dataset, read_manifest
+
+    root = franka_ds
+    shares = read_manifest(root)["pixel_shares"]
+    assert set(shares) == {"train", "test"}
+    test = load_dataset(root, "test")
+    ref = pixel_shares(test["segmentation"])
+    assert shares["test"].pop("image_size") == ref.pop("image_size") == list(test["segmentation"].shape[-2:])
+    assert shares["test"] == pytest.approx(ref)
+    assert abs(sum(shares["test"][k] for k in ("background", "agent", "objects")) - 1.0) < 1e-6
+    preview([str(root), "--part", "test", "--scenes", "1", "--out", str(tmp_path / "p.png")])
+    assert "objects" in capsys.readouterr().out

@@ -94,7 +94,13 @@ def main(argv=None) -> None:
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     td = load_dataset(args.root, args.part, allow_partial=True)
-    name = read_manifest(args.root).get("dataset", "")
+    manifest = read_manifest(args.root)
+    name = manifest.get("dataset", "")
+    if "segmentation" in td.keys():
+        from blockrl.data.stats import format_shares, pixel_shares
+
+        shares = manifest.get("pixel_shares", {}).get(args.part) or pixel_shares(td["segmentation"])
+        print(f"{name} {args.part}: {format_shares(shares)}")
     out = args.out or str(Path(args.root) / f"preview_{args.part}.png")
     print(save_preview(td, out, args.scenes, title=f"{name} {args.part}"))
 

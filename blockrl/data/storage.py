@@ -223,6 +223,10 @@ class DatasetWriter:
         self.manifest["checksums"] = {
             p: {k: tensor_checksum(self.parts[p][k]) for k in self.keys} for p in PARTS
         }
+        if "segmentation" in self.keys:  # how big the objects are (blockrl.data.stats)
+            from blockrl.data.stats import pixel_shares
+
+            self.manifest["pixel_shares"] = {p: pixel_shares(self.parts[p]["segmentation"]) for p in PARTS}
         self.manifest["status"] = "complete"
         atomic_write_json(self.root / MANIFEST, self.manifest)
         return self.manifest
