@@ -8,7 +8,10 @@ steps for 1/2/3 objects), the frozen encoder as :class:`~blockrl.encoders.transf
 ``Collector`` gathering ``num_envs`` whole episodes per iteration (paper Table 6: 16), the HER buffer of
 :mod:`blockrl.replay.her`, :class:`TD3HERLoss` (``TD3Loss`` plus ECRL's actor action penalty and target-Q
 clamp), ``SoftUpdate``; exploration is Gaussian action noise plus epsilon-greedy uniform actions, both decayed
-linearly to half between two episode counts as in ECRL.
+linearly to half between two episode counts as in ECRL. Optional pieces that make 1-object push learn at
+``scale=small`` (README > RL that learns): a running slot normaliser (``rl.normalize_slots``), batches drawn partly
+from episodes that moved an object (``rl.moved_fraction``). Every collection round logs the learning instruments
+of :mod:`blockrl.train.diagnostics`. ``device=cuda`` puts the encoder, replay and updates on the GPU.
 
 Resume is exact (``resume=true``): the envs are re-seeded at the start of every collection iteration (each
 iteration collects whole episodes), and checkpoints hold networks, targets, optimisers, replay, RNG states and
