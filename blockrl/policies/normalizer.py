@@ -56,11 +56,10 @@ class SlotNormalizer(nn.Module):
     def normalize(self, td: TensorDictBase, keys: Sequence) -> TensorDictBase:
         """A shallow copy of ``td`` whose ``keys`` (those present) are normalised; ``td`` itself is untouched."""
         out = td.clone(False)
-        mean, std = self.stats()
         for key in keys:
             x = out.get(key, None)
             if x is not None:
-                out.set(key, ((x - mean.to(x)) / std.to(x)).clamp(-self.clip, self.clip))
+                out.set(key, self(x))
         return out
 
 
