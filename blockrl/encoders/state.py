@@ -14,9 +14,10 @@ it, fast and with env ``render=False``. Slot order: ``[background, agent, object
   (zeros elsewhere), so that object i and goal object i carry the same constant tag; ``"none"``, zeros. Goal
   slots list the objects in the same order as the state slots, so ``index`` tells every policy (and BT's
   matching) which goal belongs to which object without the attributes. Why it exists: measured on 1-object push
-  (``policy=mlp``, 30k frames), one-hot attributes that change from episode to episode kept the actor away from
-  the object (episodes that moved it: 0-25%, eval distance 0.21 m), while position-only slots learned to push
-  (90%, 0.11 m); what RL needs from an oracle is where things are and which goal is whose.
+  (``policy=mlp``), one-hot attributes that change from episode to episode kept the actor away from the object
+  (episodes that moved it: 0-25%, eval distance 0.21 m through 30k frames), while position-only slots learned to
+  push (91% of episodes by 20k frames, eval distance 0.11 m at 20k); what RL needs from an oracle is where things
+  are and which goal is whose.
 
 Goal slots (``encode_goal``): objects at ``desired_goal`` xy with their current height (objects rest on the
 table, so the height at the goal equals the height now; without ``object_pos`` it is ``table_height`` plus the

@@ -48,6 +48,13 @@ def goal_reward(achieved: torch.Tensor, desired: torch.Tensor) -> torch.Tensor:
     return -goal_distances(achieved, desired).mean(-1, keepdim=True)
 
 
+def moved_objects(achieved: torch.Tensor, next_achieved: torch.Tensor, threshold: float) -> torch.Tensor:
+    """Whether some object of each episode ``[..., L, K, 2]`` (positions before and after every step) moved more
+    than ``threshold`` metres (xy) from where it started; shape ``[...]``."""
+    shift = goal_distances(next_achieved, achieved[..., :1, :, :])  # [..., L, K]
+    return shift.flatten(-2).max(-1).values > threshold
+
+
 def goal_success(achieved: torch.Tensor, desired: torch.Tensor, radius: float) -> torch.Tensor:
     """Every object within ``radius`` of its goal, shape ``[..., 1]`` bool (paper Eq. 12)."""
     return (goal_distances(achieved, desired) < radius).all(-1, keepdim=True)
@@ -165,11 +172,9 @@ class HERReplayBuffer:
         self.num_episodes += 1
 
     def _moved(self, episode: TensorDictBase) -> torch.Tensor:
-        """Whether some object of ``episode [L]`` (or of each episode of ``[E, L]``) moved more than the
-        threshold from its start position."""
-        start = episode.get("achieved_goal")[..., :1, :, :]
-        shift = goal_distances(episode.get(("next", "achieved_goal")), start)  # [..., L, K]
-        return (shift.flatten(-2).max(-1).values > self.moved_threshold).cpu()
+        """:func:`moved_objects` of ``episode [L]`` (or of each episode of ``[E, L]``), on the CPU."""
+        return moved_objects(episode.get("achieved_goal"), episode.get(("next", "achieved_goal")),
+                             self.moved_threshold).cpu()
 
     # ---------------------------------------------------------------- sampling
     def _stored(self, keys) -> TensorDictBase:

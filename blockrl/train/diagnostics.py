@@ -8,8 +8,10 @@ corner and never touches anything again. These numbers show which of the two is 
 - ``actor/mean_abs_action``, ``actor/saturated``: the deterministic actor on the collected states (mean |a| and
   the share of outputs beyond 0.99);
 - ``critic/q_scripted`` - ``critic/q_actor`` = ``critic/q_gap``: the first critic's value of the
-  :class:`~blockrl.envs.scripted.ScriptedPusher`'s actions against the actor's own on the same states; a critic
-  that has learned what pushing does rates the pusher higher (``q_gap > 0``) while the actor is still poor.
+  :class:`~blockrl.envs.scripted.ScriptedPusher`'s actions against the actor's own on the same states. Its trend
+  is what reads: in flat runs it fell steadily (the critic learning that approaching the object is bad), in a
+  learning run it rose towards 0. It stays negative once the actor has learned, because the learned actor
+  pushes faster than the half-speed script.
 
 The critic's TD error (``critic/td_error``, mean |Q - target| over the iteration's updates) is logged by the
 trainer from ``TD3Loss.value_loss``.
@@ -25,6 +27,8 @@ MOVED_M = 0.02
 def moved_share(data: TensorDictBase, moved_m: float = MOVED_M) -> float:
     """Share of the episodes in a collector batch ``[n_envs, T]`` that moved an object more than ``moved_m``
     (xy, from the episode's first position); episodes are cut at ``("next", "done")``."""
+    from blockrl.replay.her import moved_objects
+
     start = data.get("achieved_goal")
     after = data.get(("next", "achieved_goal"))
     done = data.get(("next", "done")).reshape(data.shape)
@@ -33,8 +37,7 @@ def moved_share(data: TensorDictBase, moved_m: float = MOVED_M) -> float:
         begin = 0
         ends = torch.nonzero(done[env]).flatten().tolist() or [data.shape[1] - 1]
         for end in ends:
-            shift = (after[env, begin:end + 1] - start[env, begin]).norm(dim=-1)  # [steps, K]
-            moved.append(bool(shift.max() > moved_m))
+            moved.append(bool(moved_objects(start[env, begin:end + 1], after[env, begin:end + 1], moved_m)))
             begin = end + 1
     return sum(moved) / max(len(moved), 1)
 
