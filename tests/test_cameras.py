@@ -68,7 +68,7 @@ def test_fixed_cameras_look_at_the_table():
 
 
 def test_hemisphere_sampler_front_hemisphere_and_determinism():
-    sampler = C.HemisphereSampler(elevation=(20.0, 60.0), radius=(0.9, 1.2))
+    sampler = C.HemisphereSampler(target=(0.0, 0.0, 0.0), elevation=(20.0, 60.0), radius=(0.9, 1.2))
     cams = sampler.sample(np.random.default_rng(1), 64)
     again = sampler.sample(np.random.default_rng(1), 64)
     for c, c2 in zip(cams, again):
@@ -82,3 +82,23 @@ def test_hemisphere_sampler_front_hemisphere_and_determinism():
         np.testing.assert_allclose(c.extrinsics[:3, 2], -p / r, atol=1e-9)  # looks at the target
     with pytest.raises(ValueError, match="azimuth"):
         C.HemisphereSampler(azimuth=(-120.0, 90.0))
+
+
+@pytest.mark.parametrize("name", sorted(C.FIXED_CAMERA_SPECS))
+def test_fixed_cameras_see_the_whole_spawn_region_and_the_arm(name):
+    """RL views must show every object and goal wherever the env spawns them, and the robot."""
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    import blockrl
+
+    env_cfg = OmegaConf.load(Path(blockrl.__file__).parent / "conf" / "env" / "franka_push.yaml")
+    (x0, x1), (y0, y1) = env_cfg.spawn_x, env_cfg.spawn_y
+    cam = C.fixed_camera(name)
+    K = C.intrinsics(cam.fovy, 64, 64)
+    box = np.array([[x, y, z] for x in (x0, x1) for y in (y0, y1) for z in (0.0, 0.06)])
+    uv, depth = C.project(box, cam.extrinsics, K)
+    assert (depth > 0).all() and ((uv >= 3) & (uv <= 61)).all(), uv
+    uv, _ = C.project(np.array([[-0.45, 0.0, 0.25]]), cam.extrinsics, K)  # the arm's shoulder
+    assert ((uv >= 0) & (uv <= 64)).all(), uv

@@ -94,7 +94,7 @@ def test_clevr_dataset_content(clevr_ref):
     assert manifest["counts"] == {"train": 7, "test": 3}
     assert manifest["vocabulary"]["factor_names"] == list(A.CLEVR_FACTOR_NAMES)
     assert set(manifest["checksums"]["train"]) == set(td.keys())
-    assert manifest["config"]["dataset"]["radius"] == [1.2, 1.5]  # defaults are recorded too
+    assert manifest["config"]["dataset"]["radius"] == [0.9, 1.1]  # defaults are recorded too
 
 
 def test_deterministic_across_worker_counts_and_chunks(clevr_ref, tmp_path):

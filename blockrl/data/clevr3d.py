@@ -38,8 +38,8 @@ class Clevr3DGenerator:
         half_extent: dict | None = None,
         area: Sequence[float] = (0.35, 0.35),
         azimuth: Sequence[float] = (-180.0, 180.0),
-        elevation: Sequence[float] = (25.0, 65.0),
-        radius: Sequence[float] = (1.2, 1.5),
+        elevation: Sequence[float] = (30.0, 65.0),
+        radius: Sequence[float] = (0.9, 1.1),
         fovy: float = 45.0,
     ) -> None:
         if name != self.name:

@@ -41,8 +41,8 @@ def sample_sphere_cameras(
     n: int,
     target=(0.0, 0.0, 0.0),
     azimuth=(-180.0, 180.0),
-    elevation=(25.0, 65.0),
-    radius=(1.2, 1.5),
+    elevation=(30.0, 65.0),
+    radius=(0.9, 1.1),
     fovy: float = 45.0,
     prefix: str = "random",
 ) -> list[CameraPose]:

@@ -81,10 +81,10 @@ def project(points_world: np.ndarray, extrinsics: np.ndarray, K: np.ndarray) -> 
 class HemisphereSampler:
     """Random cameras on the front hemisphere, looking at ``target`` (azimuth -90..90 degrees by default)."""
 
-    target: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    target: tuple[float, float, float] = (-0.1, 0.0, 0.02)
     azimuth: tuple[float, float] = (-90.0, 90.0)
-    elevation: tuple[float, float] = (20.0, 60.0)
-    radius: tuple[float, float] = (0.9, 1.2)
+    elevation: tuple[float, float] = (35.0, 65.0)
+    radius: tuple[float, float] = (0.6, 0.8)
     fovy: float = 45.0
 
     def __post_init__(self) -> None:
@@ -111,15 +111,19 @@ class HemisphereSampler:
 # The fixed RL cameras (front, left, right of the robot, all looking at the table). "left" is on the robot's
 # left (+y), "right" on its right (-y); azimuth/elevation as in HemisphereSampler.
 TABLE_TARGET = (0.0, 0.0, 0.0)
+# The closest framing (at 45 degrees fovy) in which each view holds the whole spawn region (x +-0.15, y +-0.2, up
+# to 6 cm high, 3 px inside the frame) and the arm's shoulder: objects cover 1.8% of a view and a median of 22
+# pixels at 64x64 (the earlier 1 m framing: 1.0% and 13 px, with spawn corners outside the side views), and the
+# robot is in every view (before: 46-75% of them).
 FIXED_CAMERA_SPECS: dict[str, tuple[float, float, float]] = {  # name -> (azimuth, elevation, radius)
-    "front": (0.0, 50.0, 1.0),
-    "left": (75.0, 40.0, 0.95),
-    "right": (-75.0, 40.0, 0.95),
+    "front": (0.0, 40.0, 0.8),
+    "left": (55.0, 40.0, 0.75),
+    "right": (-55.0, 40.0, 0.75),
 }
 FIXED_CAMERA_TARGETS: dict[str, tuple[float, float, float]] = {
-    "front": (-0.1, 0.0, 0.05),
-    "left": (-0.05, 0.0, 0.05),
-    "right": (-0.05, 0.0, 0.05),
+    "front": (-0.14, 0.0, 0.03),
+    "left": (-0.06, 0.0, 0.03),
+    "right": (-0.06, 0.0, 0.03),
 }
 
 

@@ -12,6 +12,6 @@ heldout_pairs: []        # attributes are independent (paper App. A.2)
 half_extent: {small: 0.06, large: 0.1}
 area: [0.35, 0.35]
 azimuth: [-180.0, 180.0]
-elevation: [25.0, 65.0]
-radius: [1.2, 1.5]
+elevation: [30.0, 65.0]
+radius: [0.9, 1.1]       # objects ~17% of the pixels, median 200 px at 64x64 (1.2-1.5 m: 9%, 107 px)
 fovy: 45.0

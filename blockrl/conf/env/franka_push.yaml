@@ -34,8 +34,8 @@ terminate_on_success: false
 ee_start: [-0.21, 0.0, 0.035]
 random_yaw: false
 camera_sampler:                    # HemisphereSampler for cameras=random:N
-  target: [0.0, 0.0, 0.0]
+  target: [-0.1, 0.0, 0.02]        # framed as franka3d's hemisphere (the encoders' training views)
   azimuth: [-90.0, 90.0]
-  elevation: [20.0, 60.0]
-  radius: [0.9, 1.2]
+  elevation: [35.0, 65.0]
+  radius: [0.6, 0.8]
   fovy: 45.0
