@@ -286,3 +286,24 @@ def test_setlatent_baseline_has_no_slot_competition():
     torch.testing.assert_close(a_comp.sum(1), torch.ones(2, 30), atol=1e-5, rtol=0)  # slots share each token
     torch.testing.assert_close(a_plain.sum(-1), torch.ones(2, 4))  # each latent averages over tokens
     assert not torch.allclose(a_comp.sum(1), a_plain.sum(1))
+
+
+def test_gaussian_slot_init_samples_in_training_and_is_deterministic_in_eval():
+    from blockrl.encoders.slot_attention import SlotAttention
+
+    torch.manual_seed(0)
+    x = torch.randn(2, 30, 12)
+    learned = SlotAttention(4, 8, 12, iters=2)
+    gauss = SlotAttention(4, 8, 12, iters=2, init_mode="gaussian")
+    gauss.load_state_dict({**learned.state_dict(), "init_log_sigma": gauss.init_log_sigma.detach()})
+    a, b = gauss(x), gauss(x)
+    assert not torch.allclose(a, b)  # training: fresh starts every call
+    gauss.eval()
+    torch.testing.assert_close(gauss(x), learned(x))  # eval: the learned means, exactly the learned path
+    sigma_grad = torch.autograd.grad(gauss.train()(x).square().sum(), gauss.init_log_sigma)[0]
+    assert sigma_grad.abs().sum() > 0  # the spread is learned
+    with pytest.raises(ValueError, match="init_mode"):
+        SlotAttention(4, 8, 12, init_mode="uniform")
+    model = small_model(slot_init="gaussian")
+    assert model.config["slot_init"] == "gaussian" and model.slot_attention.init_mode == "gaussian"
+    assert encoder_cfg("blockslot", "encoder.slot_init=gaussian").slot_init == "gaussian"

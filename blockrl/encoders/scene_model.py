@@ -33,7 +33,8 @@ class SceneModel(nn.Module):
                  slot_update: str = "vanilla", num_blocks: int | None = None, num_prototypes: int = 16,
                  slot_iters: int = 3, slot_mlp_hidden: int = 128, ray_encoding: dict | None = None,
                  encoder: dict | None = None, decoder: dict | None = None, lambda_bg: float = 0.0,
-                 lambda_agent: float = 0.0, render_chunk: int = 8192, slot_competition: bool = True) -> None:
+                 lambda_agent: float = 0.0, render_chunk: int = 8192, slot_competition: bool = True,
+                 slot_init: str = "learned") -> None:
         super().__init__()
         self._config = _plain({k: v for k, v in locals().items() if k in _ARGS})
         if slot_update not in SLOT_UPDATES:
@@ -53,7 +54,8 @@ class SceneModel(nn.Module):
             update = BlockSlotUpdate(num_slots, slot_dim, num_special, num_blocks, num_prototypes, slot_mlp_hidden,
                                      mode="mixed" if slot_update == "blockslot" else "all_block")
         self.slot_attention = SlotAttention(num_slots, slot_dim, self.encoder.out_dim, slot_iters,
-                                            slot_mlp_hidden, update=update, competition=bool(slot_competition))
+                                            slot_mlp_hidden, update=update, competition=bool(slot_competition),
+                                            init_mode=slot_init)
         self.decoder = SlotMixerDecoder(slot_dim, ray_encoding=ray_encoding, **dict(decoder or {}))
         self.lambda_bg, self.lambda_agent = float(lambda_bg), float(lambda_agent)
         self.render_chunk = int(render_chunk)

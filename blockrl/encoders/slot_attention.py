@@ -1,4 +1,9 @@
-"""Slot attention (Locatello et al. 2020) with learned initial slots, as OSRT uses it.
+"""Slot attention (Locatello et al. 2020) with learned initial slots, as OSRT uses it, or sampled ones.
+
+``init_mode="learned"`` (OSRT): every scene starts from the same N learned vectors. ``init_mode="gaussian"``
+(Locatello et al.): in training, slot n starts from ``mu_n + sigma * noise`` with a learned spread ``sigma``
+shared by the slots; in eval mode from ``mu_n``, so encoding stays deterministic (RL reads these slots). Sampling
+breaks the symmetry between slots that start alike, which learned starts alone may never do.
 
 ``competition=False`` turns it into plain iterated cross-attention (softmax over tokens instead of over slots):
 the latents then have no reason to bind to separate objects. That is the non-object-centric baseline
@@ -11,8 +16,12 @@ MLP of vanilla slot attention (:class:`VanillaUpdate`, OSRT) or the role-aware b
 """
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
+
+INIT_MODES = ("learned", "gaussian")
 
 
 class VanillaUpdate(nn.Module):
@@ -34,12 +43,18 @@ class SlotAttention(nn.Module):
     """``inputs [B, L, C] -> slots [B, N, D]`` after ``iters`` rounds of competitive attention."""
 
     def __init__(self, num_slots: int, slot_dim: int, input_dim: int, iters: int = 3, mlp_hidden: int = 128,
-                 update: nn.Module | None = None, eps: float = 1e-8, competition: bool = True) -> None:
+                 update: nn.Module | None = None, eps: float = 1e-8, competition: bool = True,
+                 init_mode: str = "learned") -> None:
         super().__init__()
         if num_slots < 1 or slot_dim < 1 or iters < 1:
             raise ValueError(f"need num_slots, slot_dim, iters >= 1; got {num_slots}, {slot_dim}, {iters}")
+        if init_mode not in INIT_MODES:
+            raise ValueError(f"slot init_mode must be one of {INIT_MODES}, got {init_mode!r}")
         self.num_slots, self.slot_dim, self.iters, self.eps = num_slots, slot_dim, iters, eps
+        self.init_mode = init_mode
         self.init_slots = nn.Parameter(torch.randn(num_slots, slot_dim) * slot_dim ** -0.5)
+        if init_mode == "gaussian":
+            self.init_log_sigma = nn.Parameter(torch.full((slot_dim,), math.log(slot_dim ** -0.5)))
         self.norm_input = nn.LayerNorm(input_dim)
         self.to_k = nn.Linear(input_dim, slot_dim, bias=False)
         self.to_v = nn.Linear(input_dim, slot_dim, bias=False)
@@ -58,6 +73,8 @@ class SlotAttention(nn.Module):
         slots = self.init_slots if init is None else init
         if slots.dim() == 2:
             slots = slots.unsqueeze(0).expand(b, -1, -1)
+        if init is None and self.init_mode == "gaussian" and self.training:
+            slots = slots + self.init_log_sigma.exp() * torch.randn_like(slots)
         attn = None
         for _ in range(self.iters):
             q = self.to_q(self.norm_slots(slots)) * self.scale
