@@ -85,3 +85,16 @@ def test_import_sets_default_gl_and_keeps_user_choice():
     env["MUJOCO_GL"] = "vulkan-nope"
     res = subprocess.run([sys.executable, "-c", "import blockrl"], env=env, capture_output=True, text=True)
     assert res.returncode != 0 and "MUJOCO_GL" in res.stderr
+
+
+def test_run_logger_resume_drops_rows_after_the_checkpoint(tmp_path):
+    log = RunLogger(tmp_path, "train", use_wandb=False)
+    for step in (10, 20, 30):
+        log.log({"loss": step / 10}, step=step)
+    log.close()
+    resumed = RunLogger(tmp_path, "train", use_wandb=False, resume=True)
+    resumed.truncate(20)  # the checkpoint was written at step 20; the crashed run had logged 30 too
+    resumed.log({"loss": 3.5, "new_key": 1.0}, step=30)
+    rows = list(csv.DictReader(open(tmp_path / "train.csv")))
+    assert [r["step"] for r in rows] == ["10", "20", "30"] and rows[-1]["loss"] == "3.5"
+    assert rows[0]["new_key"] == "" and rows[-1]["new_key"] == "1.0"

@@ -309,6 +309,8 @@ def run(cfg: DictConfig) -> dict:
         loss_mod = torch.compile(loss_mod)
     logger = RunLogger(out, "pretrain", OmegaConf.to_container(cfg, resolve=True), use_wandb=bool(cfg.wandb),
                        resume=start > 0) if main else None
+    if logger is not None and start > 0:
+        logger.truncate(start)  # rows after the checkpoint are logged again by this run
 
     def save(step: int) -> None:
         rngs = [_rng_state()]

@@ -509,6 +509,8 @@ class Trainer:
 
         if resume and self.load():
             print(f"[blockrl-train] resumed from {self.out}/checkpoint.pt at frame {self.state['frames']}")
+            if self.logger is not None:
+                self.logger.truncate(int(self.state["frames"]))
         elif int(self.rl.get("demo_episodes") or 0) > 0 and self.state["frames"] == 0:
             self.add_demonstrations(int(self.rl["demo_episodes"]))
         per_iter = self.num_envs * self.T

@@ -55,6 +55,18 @@ class RunLogger:
         if self._wandb is not None:
             self._wandb.log({k: v for k, v in row.items() if k != "step"}, step=step)
 
+    def truncate(self, step: int) -> None:
+        """Drop the rows logged after ``step`` (a resumed run restarts from its checkpoint's step, so rows the
+        interrupted run wrote after that checkpoint would otherwise stay in the CSV beside their replacements)."""
+        keep = [r for r in self._rows if float(r["step"]) <= step]
+        if len(keep) == len(self._rows):
+            return
+        self._rows = keep
+        with open(self.path, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=self._fields)
+            w.writeheader()
+            w.writerows(self._rows)
+
     def close(self) -> None:
         if self._wandb is not None:
             self._wandb.finish()
