@@ -102,3 +102,36 @@ def test_fixed_cameras_see_the_whole_spawn_region_and_the_arm(name):
     assert (depth > 0).all() and ((uv >= 3) & (uv <= 61)).all(), uv
     uv, _ = C.project(np.array([[-0.45, 0.0, 0.25]]), cam.extrinsics, K)  # the arm's shoulder
     assert ((uv >= 0) & (uv <= 64)).all(), uv
+
+
+def test_camera_ranges_agree_across_configs_and_defaults():
+    """The hemisphere framing is written in four places (sampler, generators, dataset and env YAMLs); the RL
+    `random:N` cameras must be the encoders' training views, and a YAML must mean what the code default means."""
+    import inspect
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    import blockrl
+    from blockrl.data.clevr3d import Clevr3DGenerator
+    from blockrl.data.clevr_scene import sample_sphere_cameras
+    from blockrl.data.franka3d import Franka3DGenerator
+
+    def plain(v):
+        return list(v) if isinstance(v, (tuple, list)) else v
+
+    conf = Path(blockrl.__file__).parent / "conf"
+    env = OmegaConf.to_container(OmegaConf.load(conf / "env" / "franka_push.yaml").camera_sampler)
+    franka = OmegaConf.to_container(OmegaConf.load(conf / "dataset" / "franka3d.yaml"))
+    clevr = OmegaConf.to_container(OmegaConf.load(conf / "dataset" / "clevr3d.yaml"))
+    sampler = C.HemisphereSampler()
+    fr_defaults = inspect.signature(Franka3DGenerator).parameters
+    for key, field in (("target", "camera_target"), ("azimuth", "azimuth"), ("elevation", "elevation"),
+                       ("radius", "radius"), ("fovy", "fovy")):
+        want = plain(getattr(sampler, key))
+        assert env[key] == want and franka[field] == want and plain(fr_defaults[field].default) == want, key
+    cl_defaults = inspect.signature(Clevr3DGenerator).parameters
+    sphere_defaults = inspect.signature(sample_sphere_cameras).parameters
+    for key in ("azimuth", "elevation", "radius", "fovy"):
+        want = plain(cl_defaults[key].default)
+        assert clevr[key] == want and plain(sphere_defaults[key].default) == want, key

@@ -29,7 +29,7 @@ from tensordict import TensorDict
 
 from blockrl.utils.io import atomic_write_json
 
-GENERATOR_VERSION = 2  # 2: cameras framed on the spawn region (objects ~3x the pixels), franka3d area = spawn region
+GENERATOR_VERSION = 2  # 2: cameras framed closer (franka3d objects ~2x the pixels), franka3d area = spawn region
 MANIFEST = "manifest.json"
 PROGRESS = "progress.json"
 LOCK = ".generate.lock"

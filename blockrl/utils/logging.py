@@ -45,10 +45,7 @@ class RunLogger:
         self._rows.append(row)
         if new or not self.path.exists():
             self._fields += new
-            with open(self.path, "w", newline="") as f:
-                w = csv.DictWriter(f, fieldnames=self._fields)
-                w.writeheader()
-                w.writerows(self._rows)
+            self._rewrite()
         else:
             with open(self.path, "a", newline="") as f:
                 csv.DictWriter(f, fieldnames=self._fields).writerow(row)
@@ -59,9 +56,11 @@ class RunLogger:
         """Drop the rows logged after ``step`` (a resumed run restarts from its checkpoint's step, so rows the
         interrupted run wrote after that checkpoint would otherwise stay in the CSV beside their replacements)."""
         keep = [r for r in self._rows if float(r["step"]) <= step]
-        if len(keep) == len(self._rows):
-            return
-        self._rows = keep
+        if len(keep) < len(self._rows):
+            self._rows = keep
+            self._rewrite()
+
+    def _rewrite(self) -> None:
         with open(self.path, "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=self._fields)
             w.writeheader()
