@@ -97,6 +97,21 @@ def test_background_is_ignored(name):
     assert not torch.allclose(net(s3, g), out)
 
 
+def test_bt_action_encoder_options():
+    """policy.action_encoder: the paper's linear action token, or EIT's action MLP; both permutation invariant."""
+    torch.manual_seed(0)
+    nets = {enc: get_policy("bt", action_encoder=enc, **SMALL).build_net(LAYOUT, critic=True) for enc in ("linear", "mlp")}
+    assert isinstance(nets["linear"].action_proj, torch.nn.Linear)
+    assert isinstance(nets["mlp"].action_proj, torch.nn.Sequential) and len(nets["mlp"].action_proj) == 3
+    s, g, a = slots(5), slots(5, seed=1), torch.rand(5, 3) * 2 - 1
+    for net in nets.values():
+        out = net(s, g, a)
+        assert out.shape == (5, 1)
+        torch.testing.assert_close(net(permute_objects(s, (2, 0, 1)), permute_objects(g, (1, 2, 0)), a), out,
+                                   rtol=1e-4, atol=1e-5)
+        assert not torch.allclose(net(s, g, -a), out)  # the action is used
+
+
 @pytest.mark.parametrize("name", ["eit", "bt"])
 @pytest.mark.parametrize("critic", [False, True])
 def test_permutation_invariance_joint(name, critic):
@@ -260,6 +275,8 @@ def test_factory_errors_and_specs():
         get_policy("eit", hidden=3)
     with pytest.raises(ValueError, match="matcher"):
         BTPolicy(matcher="greedy")
+    with pytest.raises(ValueError, match=r"action_encoder='conv'.*\['linear', 'mlp'\]"):
+        BTPolicy(action_encoder="conv")
     with pytest.raises(ValueError, match="divisible"):
         EITPolicy(embed_dim=10, num_heads=4).make_actor(LAYOUT)
     with pytest.raises(TypeError, match="SlotLayout"):

@@ -22,6 +22,7 @@ from blockrl.encoders.layout import SlotLayout
 from blockrl.policies.common import AttentionBlock, QueryPool, SlotNet, mlp
 from blockrl.policies.matching import MATCHERS, match_goal_objects
 
+ACTION_ENCODERS = ("linear", "mlp")  # the critic's action token: the paper's linear projection, or EIT's MLP
 # token types of the self-attention stage
 _OBJECT, _AGENT_NOW, _AGENT_GOAL, _ACTION = range(4)
 
@@ -52,11 +53,14 @@ class BTNet(SlotNet):
         head_layers: int = 3,
         self_layers: int = 1,
         matcher: str = "auto",
+        action_encoder: str = "linear",
     ) -> None:
         check_block_layout(layout)
         super().__init__(layout, action_dim, critic)
         if matcher not in MATCHERS:
             raise ValueError(f"unknown matcher {matcher!r}; allowed values are {list(MATCHERS)}")
+        if action_encoder not in ACTION_ENCODERS:
+            raise ValueError(f"unknown action_encoder {action_encoder!r}; allowed values are {list(ACTION_ENCODERS)}")
         if self_layers < 1:
             raise ValueError(f"self_layers must be >= 1, got {self_layers}")
         self.matcher = matcher
@@ -70,8 +74,9 @@ class BTNet(SlotNet):
         self.block_pool = QueryPool(embed_dim, num_heads, mlp_hidden, num_queries=1)
         self.agent_proj = nn.Linear(d, embed_dim)
         self.type_embed = nn.Parameter(0.02 * torch.randn(4, embed_dim))
-        if critic:
-            self.action_proj = nn.Linear(action_dim, embed_dim)  # App. A.1: "linearly projected action"
+        if critic:  # App. A.1: "linearly projected action"; "mlp" is EIT's action MLP
+            self.action_proj = (nn.Linear(action_dim, embed_dim) if action_encoder == "linear" else
+                                nn.Sequential(nn.Linear(action_dim, mlp_hidden), nn.ReLU(), nn.Linear(mlp_hidden, embed_dim)))
         self.self_attn = nn.ModuleList(AttentionBlock(embed_dim, num_heads, mlp_hidden) for _ in range(self_layers))
         self.pool = QueryPool(embed_dim, num_heads, mlp_hidden, num_queries=1)
         self.head = mlp((2 if critic else 1) * embed_dim, mlp_hidden, 1 if critic else action_dim, head_layers)

@@ -15,7 +15,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from blockrl.encoders.layout import SlotLayout
-from blockrl.policies.bt import BTNet
+from blockrl.policies.bt import ACTION_ENCODERS, BTNet
 from blockrl.policies.common import ACTION_KEY, GOAL_SLOTS_KEY, SLOTS_KEY, STATE_ACTION_VALUE_KEY
 from blockrl.policies.eit import EITNet
 from blockrl.policies.matching import MATCHERS
@@ -73,6 +73,7 @@ class BTPolicy(PolicyFactory):
     head_layers: int = 3
     self_layers: int = 1
     matcher: str = "auto"
+    action_encoder: str = "linear"
 
     net_cls = BTNet
     name = "bt"
@@ -80,6 +81,9 @@ class BTPolicy(PolicyFactory):
     def __post_init__(self) -> None:
         if self.matcher not in MATCHERS:
             raise ValueError(f"policy.matcher={self.matcher!r} is not allowed; use one of {list(MATCHERS)}")
+        if self.action_encoder not in ACTION_ENCODERS:
+            raise ValueError(f"policy.action_encoder={self.action_encoder!r} is not allowed; use one of "
+                             f"{list(ACTION_ENCODERS)}")
 
 
 @dataclass

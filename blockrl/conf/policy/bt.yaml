@@ -6,6 +6,7 @@ embed_dim: ${scale.policy.embed_dim}
 num_heads: ${scale.policy.num_heads}
 mlp_hidden: ${scale.policy.mlp_hidden}
 head_layers: ${scale.policy.head_layers}
-self_layers: 1
+self_layers: 1          # self-attention layers over [objects, agent now/goal, action] (App. A.1: 1)
+action_encoder: linear  # critic's action token: linear (App. A.1) | mlp (EIT's action MLP)
 matcher: auto
 deactivate_vmap: true
