@@ -11,7 +11,7 @@ import blockrl
 from blockrl.encoders import SceneModel, SlotLayout, build_scene_model, load_scene_model
 from blockrl.encoders.baselines import MaskedDenseBlockGRU
 from blockrl.encoders.block_slot import BlockSlotUpdate, GroupGRU
-from blockrl.encoders.decoder import mix_broadcast, mix_einsum
+from blockrl.encoders.decoder import MixtureDecoder, build_decoder, mix_broadcast, mix_einsum
 from blockrl.encoders.synthetic import SyntheticScenes
 from pathlib import Path
 
@@ -199,6 +199,44 @@ def test_einsum_mixer_equals_broadcast():
     w = torch.softmax(torch.randn(2, 7, 5), -1)
     s = torch.randn(2, 5, 6)
     torch.testing.assert_close(mix_einsum(w, s), mix_broadcast(w, s))
+
+
+def test_mixture_decoder_matches_per_slot_renders_and_is_slot_equivariant():
+    """decoder.kind=mixture: each slot renders the ray from [z_n, code] alone; softmax over alpha composites."""
+    torch.manual_seed(0)
+    ray = dict(origin_octaves=2, origin_start=-1, dir_octaves=2)
+    dec = MixtureDecoder(6, ray_encoding=ray, render_hidden=16, render_layers=2)
+    slots, o, d = torch.randn(2, 4, 6), torch.randn(2, 9, 3), torch.nn.functional.normalize(torch.randn(2, 9, 3), dim=-1)
+    rgb, w = dec(slots, o, d)
+    assert rgb.shape == (2, 9, 3) and w.shape == (2, 9, 4)
+    torch.testing.assert_close(w.sum(-1), torch.ones(2, 9))
+    # reference: one concatenated MLP per slot, composited by hand
+    code = dec.ray_encoder(o, d)
+    lin = torch.nn.Linear(6 + code.shape[-1], 16)
+    with torch.no_grad():
+        lin.weight.copy_(torch.cat([dec.slot_in.weight, dec.ray_in.weight], 1))
+        lin.bias.copy_(dec.slot_in.bias)
+    outs = [dec.render_mlp[1:](torch.relu(lin(torch.cat([slots[:, n:n + 1].expand(-1, 9, -1), code], -1))))
+            for n in range(4)]
+    alpha = torch.stack([x[..., 3] for x in outs], -1).softmax(-1)
+    ref = sum(alpha[..., n:n + 1] * torch.sigmoid(outs[n][..., :3]) for n in range(4))
+    torch.testing.assert_close(w, alpha)
+    torch.testing.assert_close(rgb, ref)
+    perm = torch.tensor([2, 0, 3, 1])
+    rgb_p, w_p = dec(slots[:, perm], o, d)
+    torch.testing.assert_close(rgb_p, rgb)
+    torch.testing.assert_close(w_p, w[..., perm])
+
+
+def test_decoder_kind_is_a_config_swap(scenes):
+    model = small_model(decoder=dict(kind="mixture", depth=1, heads=2, mix_dim=16, render_hidden=32))
+    assert isinstance(model.decoder, MixtureDecoder)
+    out = model.loss(scenes.batch(torch.tensor([0, 1]), 2, 32))
+    out["loss"].backward()
+    assert torch.isfinite(out["loss"]) and model.decoder.slot_in.weight.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match=r"unknown decoder kind 'nerf'.*\['mixture', 'slot_mixer'\]"):
+        build_decoder(8, kind="nerf")
+    assert encoder_cfg("blockslot", "scale=small", "scale.encoder.decoder.kind=mixture").decoder.kind == "mixture"
 
 
 def test_mask_losses_follow_eq4(scenes):

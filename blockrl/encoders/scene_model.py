@@ -18,7 +18,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from blockrl.encoders.block_slot import BlockSlotUpdate
-from blockrl.encoders.decoder import SlotMixerDecoder
+from blockrl.encoders.decoder import build_decoder
 from blockrl.encoders.layout import SlotLayout
 from blockrl.encoders.slot_attention import SlotAttention, VanillaUpdate
 from blockrl.encoders.srt import SRTEncoder
@@ -56,7 +56,7 @@ class SceneModel(nn.Module):
         self.slot_attention = SlotAttention(num_slots, slot_dim, self.encoder.out_dim, slot_iters,
                                             slot_mlp_hidden, update=update, competition=bool(slot_competition),
                                             init_mode=slot_init)
-        self.decoder = SlotMixerDecoder(slot_dim, ray_encoding=ray_encoding, **dict(decoder or {}))
+        self.decoder = build_decoder(slot_dim, ray_encoding=ray_encoding, **dict(decoder or {}))
         self.lambda_bg, self.lambda_agent = float(lambda_bg), float(lambda_agent)
         self.render_chunk = int(render_chunk)
         self._layout = SlotLayout(num_slots=num_slots, slot_dim=slot_dim, background=(0,),

@@ -42,7 +42,8 @@ encoder:  # blockrl.encoders (conf/encoder/*.yaml): SceneModel sizes
   lambda_mask: 0.5
   ray_encoding: {origin_octaves: 8, origin_start: -2, dir_octaves: 8, dir_start: 0}
   srt: {conv_blocks: [[32, 64], [64, 128], [128, 256]], out_dim: 256, depth: 3, heads: 4, dim_head: 64, mlp_dim: 512}
-  decoder: {depth: 2, heads: 4, dim_head: 16, mlp_dim: 128, mix_dim: 64, render_hidden: 128, render_layers: 3}
+  # decoder kind: slot_mixer (OSRT, the paper) | mixture (per-slot renders composited by softmax alpha)
+  decoder: {kind: slot_mixer, depth: 2, heads: 4, dim_head: 16, mlp_dim: 128, mix_dim: 64, render_hidden: 128, render_layers: 3}
 pretrain:  # blockrl-pretrain (conf/pretrain.yaml)
   steps: 20000
   batch_size: 8
