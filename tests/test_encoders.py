@@ -84,9 +84,12 @@ def test_uint8_and_chunked_render_match(scenes):
     torch.testing.assert_close(full[1], parts[1])
 
 
-def test_split_stem_equals_fused_and_cache_is_exact(scenes):
+@pytest.mark.parametrize("plane_octaves", [0, 3])
+def test_split_stem_equals_fused_and_cache_is_exact(scenes, plane_octaves):
     torch.manual_seed(0)
-    m = small_model().eval()
+    ray = dict(origin_octaves=3, origin_start=-1, dir_octaves=3, plane_octaves=plane_octaves)
+    m = small_model(ray_encoding=ray).eval()
+    assert m.encoder.ray_encoder.out_dim == 36 + 4 * plane_octaves
     b = scenes.batch(torch.tensor([0, 1]), 3, 10)
     args = (b["input_pixels"], b["input_extrinsics"], b["input_intrinsics"])
     with torch.no_grad():

@@ -100,3 +100,22 @@ def test_ray_through_rendered_object_pixels_hits_the_object(dataset):
                 assert (dist < tol).all(), (s, v, k, float(dist.max()), float(tol))
                 hits += 1
     assert hits > S * V  # objects are seen
+
+
+def test_plane_octaves_encode_where_rays_meet_the_table():
+    """ray_encoding.plane_octaves: the world x, y where a ray meets z = plane_height, the same from every camera."""
+    from blockrl.encoders.ray_encoding import RayEncoder
+
+    enc = RayEncoder(origin_octaves=2, dir_octaves=2, plane_octaves=3, plane_start=0, plane_far=2.0)
+    assert enc.out_dim == 6 * 4 + 4 * 3
+    point = torch.tensor([0.1, -0.2, 0.0])
+    origins = torch.tensor([[0.0, 0.0, 1.0], [0.8, 0.3, 0.5], [-0.5, -0.9, 0.7]])
+    dirs = torch.nn.functional.normalize(point - origins, dim=-1)
+    hit = enc.plane_hit(origins, dirs)
+    torch.testing.assert_close(hit, point[:2].expand(3, 2))
+    code = enc(origins, dirs)[..., 24:]  # the plane block: equal for three cameras seeing one table point
+    torch.testing.assert_close(code, code[:1].expand(3, -1))
+    up = enc.plane_hit(torch.tensor([[0.0, 0.0, 1.0]]), torch.tensor([[0.6, 0.0, 0.8]]))  # never meets the table
+    torch.testing.assert_close(up, torch.tensor([[1.2, 0.0]]))  # plane_far = 2 m along the ray
+    default = RayEncoder(origin_octaves=2, dir_octaves=2)
+    assert default.out_dim == 24 and default.plane is None

@@ -5,6 +5,12 @@ coordinate ``x`` to ``sin(2^k pi x), cos(2^k pi x)``. For origins, octaves from 
 code of where the camera is) to 2^5 (6 cm) resolve camera poses finely enough; for directions, octaves from 2^0
 to 2^7 (wavelength ~0.016 rad, about one pixel at 64 px / 45 degrees) resolve individual pixels. OSRT's defaults
 (15 + 15 octaves, 180 channels) are kept for the speed reference config.
+
+``plane_octaves > 0`` adds the octave code of where the ray meets the table plane ``z = plane_height`` (its world
+``x, y``; rays that do not reach the plane in front of the camera are taken ``plane_far`` metres along). That is
+a world-frame position shared by every view: pixels of one object get nearly the same code from any camera, as
+a 2D slot-attention model's position embedding gives pixels of one object nearby codes. Off by default (the
+paper's encoding); a lever for object discovery on tabletop scenes.
 """
 from __future__ import annotations
 
@@ -35,14 +41,30 @@ class RayEncoder(nn.Module):
     """Encodes ``(origins [..., 3], dirs [..., 3]) -> [..., out_dim]`` with ``out_dim = 6 * (n_o + n_d)``."""
 
     def __init__(self, origin_octaves: int = 8, origin_start: int = -2, dir_octaves: int = 8,
-                 dir_start: int = 0) -> None:
+                 dir_start: int = 0, plane_octaves: int = 0, plane_start: int = -1, plane_height: float = 0.0,
+                 plane_far: float = 3.0) -> None:
         super().__init__()
+        if plane_octaves < 0:
+            raise ValueError(f"plane_octaves must be >= 0, got {plane_octaves}")
         self.origin = OctaveEncoding(origin_octaves, origin_start)
         self.dir = OctaveEncoding(dir_octaves, dir_start)
-        self.out_dim = 6 * (origin_octaves + dir_octaves)
+        self.plane = OctaveEncoding(plane_octaves, plane_start) if plane_octaves else None
+        self.plane_height, self.plane_far = float(plane_height), float(plane_far)
+        self.out_dim = 6 * (origin_octaves + dir_octaves) + 4 * plane_octaves
+
+    def plane_hit(self, origins: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
+        """``[..., 2]``: world ``x, y`` where each ray meets ``z = plane_height`` (``plane_far`` m along if never)."""
+        o, d = origins.float(), dirs.float()
+        dz = d[..., 2]
+        t = (self.plane_height - o[..., 2]) / torch.where(dz.abs() > 1e-6, dz, torch.full_like(dz, -1e-6))
+        t = torch.where(t > 0, t, torch.full_like(t, self.plane_far)).clamp(max=self.plane_far)
+        return (o + t.unsqueeze(-1) * d)[..., :2]
 
     def forward(self, origins: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
         if origins.shape[-1] != 3 or dirs.shape != origins.shape:
             raise ValueError(f"ray origins and dirs must both be [..., 3]; got {tuple(origins.shape)}, "
                              f"{tuple(dirs.shape)}")
-        return torch.cat([self.origin(origins), self.dir(dirs)], dim=-1)
+        parts = [self.origin(origins), self.dir(dirs)]
+        if self.plane is not None:
+            parts.append(self.plane(self.plane_hit(origins, dirs)))
+        return torch.cat(parts, dim=-1)

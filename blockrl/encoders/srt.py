@@ -141,13 +141,15 @@ class SRTEncoder(nn.Module):
     def compute_ray_part(self, extrinsics, intrinsics, height: int, width: int) -> torch.Tensor:
         """``ray_conv(ray_code)`` computed exactly but cheaply: the origin code is constant over an image, so its
         3x3 conv is a per-image vector per tap times the tap's in-image mask (an einsum instead of a conv over
-        ``6 * origin_octaves`` full-resolution channels); only the direction code is convolved."""
+        ``6 * origin_octaves`` full-resolution channels); only the direction (and table-plane) code is convolved."""
         ext = extrinsics.flatten(0, -3).float()
-        _, dirs = image_rays(ext, intrinsics.flatten(0, -3).float(), height, width)
+        origins, dirs = image_rays(ext, intrinsics.flatten(0, -3).float(), height, width)
         no = 6 * self.ray_encoder.origin.num_octaves
-        w = self.stem.ray_conv.weight  # [C, no + nd, 3, 3]
-        dir_code = self.ray_encoder.dir(dirs).unflatten(1, (height, width)).permute(0, 3, 1, 2)
-        part = F.conv2d(dir_code, w[:, no:], padding=1)
+        w = self.stem.ray_conv.weight  # [C, no + nd (+ plane), 3, 3]
+        pixel_code = self.ray_encoder.dir(dirs)
+        if self.ray_encoder.plane is not None:  # where each pixel's ray meets the table: varies per pixel too
+            pixel_code = torch.cat([pixel_code, self.ray_encoder.plane(self.ray_encoder.plane_hit(origins, dirs))], -1)
+        part = F.conv2d(pixel_code.unflatten(1, (height, width)).permute(0, 3, 1, 2), w[:, no:], padding=1)
         per_tap = torch.einsum("bc,oct->bot", self.ray_encoder.origin(ext[:, :3, 3]), w[:, :no].flatten(2))
         return part + torch.einsum("bot,thw->bohw", per_tap, self._tap_masks(height, width, ext.device))
 

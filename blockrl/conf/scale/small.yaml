@@ -40,7 +40,7 @@ encoder:  # blockrl.encoders (conf/encoder/*.yaml): SceneModel sizes
   slot_iters: 3
   slot_mlp_hidden: 256
   lambda_mask: 0.5
-  ray_encoding: {origin_octaves: 8, origin_start: -2, dir_octaves: 8, dir_start: 0}
+  ray_encoding: {origin_octaves: 8, origin_start: -2, dir_octaves: 8, dir_start: 0, plane_octaves: 0}
   srt: {conv_blocks: [[32, 64], [64, 128], [128, 256]], out_dim: 256, depth: 3, heads: 4, dim_head: 64, mlp_dim: 512}
   # decoder kind: slot_mixer (OSRT, the paper) | mixture (per-slot renders composited by softmax alpha)
   decoder: {kind: slot_mixer, depth: 2, heads: 4, dim_head: 16, mlp_dim: 128, mix_dim: 64, render_hidden: 128, render_layers: 3}

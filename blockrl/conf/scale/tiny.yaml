@@ -39,7 +39,7 @@ encoder:  # blockrl.encoders (conf/encoder/*.yaml): SceneModel sizes
   slot_iters: 2
   slot_mlp_hidden: 64
   lambda_mask: 0.5
-  ray_encoding: {origin_octaves: 4, origin_start: -1, dir_octaves: 6, dir_start: 0}
+  ray_encoding: {origin_octaves: 4, origin_start: -1, dir_octaves: 6, dir_start: 0, plane_octaves: 0}
   srt: {conv_blocks: [[16, 32], [32, 64]], out_dim: 64, depth: 1, heads: 2, dim_head: 32, mlp_dim: 128}
   decoder: {kind: slot_mixer, depth: 1, heads: 2, dim_head: 16, mlp_dim: 64, mix_dim: 32, render_hidden: 64, render_layers: 2}
 pretrain:  # blockrl-pretrain (conf/pretrain.yaml)
