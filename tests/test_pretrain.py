@@ -57,6 +57,19 @@ def test_resume_is_exact(tmp_path):
     assert a["scheduler"]["last_epoch"] == b["scheduler"]["last_epoch"]
 
 
+def test_stop_at_logs_its_final_evaluation_at_the_step_it_stopped(tmp_path):
+    """A time-boxed run (stop_at) labels its last evaluation with the step it reached, and does not evaluate the
+    same weights twice when it stops on an evaluation step."""
+    import csv
+
+    pretrain.run(cfg_for(tmp_path, "steps=8", "eval_every=2", "stop_at=4", "encoder=osrt"))
+    with open(tmp_path / "pretrain.csv", newline="") as f:
+        evals = [int(r["step"]) for r in csv.DictReader(f) if r["eval_psnr"]]
+    assert evals == [2, 4]
+    on_disk = json.loads((tmp_path / "metrics.json").read_text())
+    assert on_disk["status"] == "stopped_at" and on_disk["step"] == 4
+
+
 def test_resume_refuses_another_config(tmp_path):
     pretrain.run(cfg_for(tmp_path, "steps=1", "eval_every=0"))
     with pytest.raises(ValueError, match="another encoder config"):

@@ -327,6 +327,7 @@ def run(cfg: DictConfig) -> dict:
     window: list[dict] = []
     t0, ran = time.perf_counter(), 0
     evals: dict = {}
+    evaluated_at = -1  # step of the last periodic evaluation (the final one is skipped when it would repeat it)
     gnorm = torch.zeros(())
     bar = tqdm(range(start, steps), initial=start, total=steps, desc="pretrain", disable=not main or not cfg.progress)
     for step in bar:
@@ -369,6 +370,7 @@ def run(cfg: DictConfig) -> dict:
         if int(cfg.eval_every) > 0 and (done % int(cfg.eval_every) == 0) and done != steps and main:
             evals = evaluate(model, data, cfg, device, amp_dtype)
             logger.log(evals, done)
+            evaluated_at = done
         stop_here = cfg.get("stop_at") is not None and done >= int(cfg.stop_at)
         if (int(cfg.ckpt_every) > 0 and done % int(cfg.ckpt_every) == 0) or done == steps or stop_here:
             save(done)
@@ -383,9 +385,9 @@ def run(cfg: DictConfig) -> dict:
         dist.all_gather_object(digests, digest)
     metrics: dict = {}
     if main:
-        if start + ran > 0:
+        if start + ran > 0 and evaluated_at != start + ran:  # the step it stopped at (stop_at), not cfg.steps
             evals = evaluate(model, data, cfg, device, amp_dtype)
-            logger.log(evals, steps)
+            logger.log(evals, start + ran)
         mean = {f"train_{k}": float(np.mean([w[k] for w in window])) for k in (window[0] if window else {})}
         metrics = {"status": status, "step": start + ran, "encoder": str(cfg.encoder.get("name", "?")),
                    "scale": str(cfg.scale.get("name", "?")), **mean, **evals,
