@@ -152,6 +152,26 @@ def test_osrt_object_slot_permutation_equivariance(scenes):
     torch.testing.assert_close(w[..., perm], w_p, atol=1e-5, rtol=1e-5)
 
 
+def test_memory_readout_replace_or_residual():
+    """memory_readout=replace: object blocks become the prototype readout (the paper); residual: block + readout.
+    Near-uniform prototype attention pulls replaced object slots together; residual ones keep their input."""
+    torch.manual_seed(0)
+    kw = dict(num_slots=5, slot_dim=16, num_special=2, num_blocks=4, num_prototypes=5, mlp_hidden=32)
+    rep, res = BlockSlotUpdate(**kw), BlockSlotUpdate(**kw, memory_readout="residual")
+    res.load_state_dict(rep.state_dict())
+    z, u = torch.randn(2, 5, 16), torch.randn(2, 5, 16)
+    blocks = rep.block_step(z[:, 2:], u[:, 2:])
+    readout = rep.memory(blocks)
+    torch.testing.assert_close(rep(z, u)[:, 2:], readout.flatten(-2))
+    torch.testing.assert_close(res(z, u)[:, 2:], (blocks + readout).flatten(-2))
+    torch.testing.assert_close(res(z, u)[:, :2], rep(z, u)[:, :2])  # background/agent slots: unchanged
+    spread = lambda x: torch.pdist(x[0, 2:]).mean()  # noqa: E731
+    assert spread(rep(z, u)) < 0.5 * spread(res(z, u))
+    with pytest.raises(ValueError, match="memory_readout"):
+        BlockSlotUpdate(**kw, memory_readout="gated")
+    assert small_model(memory_readout="residual").slot_attention.update.memory_readout == "residual"
+
+
 def test_block_independence():
     torch.manual_seed(0)
     upd = BlockSlotUpdate(num_slots=5, slot_dim=16, num_special=2, num_blocks=4, num_prototypes=5, mlp_hidden=32)

@@ -7,7 +7,11 @@ Slot competition is the slot attention of :mod:`blockrl.encoders.slot_attention`
   MLP m (Eq. 6): REAL per-block weights, batched as ``einsum`` over a ``[G, ...]`` weight tensor, not a dense GRU
   with masked weights (SysBinder's way, kept in :mod:`blockrl.encoders.baselines` for the benchmark);
 - then every block reads its concept memory of K learned prototypes by dot-product attention
-  (``F.scaled_dot_product_attention`` with the M blocks as heads); the readout replaces the block.
+  (``F.scaled_dot_product_attention`` with the M blocks as heads); the readout replaces the block
+  (``memory_readout="replace"``, the paper), or is added to it (``"residual"``). Replacing makes every object
+  slot a convex mix of the same prototypes: early in training the attention is near uniform, so all object slots
+  come out nearly identical (pairwise distance ~0.005) and cannot tell objects apart; the residual readout keeps
+  what the slot attended to.
 
 ``mode="all_block"`` (App. B.4 ablation) sends every slot, background and agent included, down the block path.
 """
@@ -102,12 +106,16 @@ class BlockSlotUpdate(nn.Module):
     """Role-aware slot update: special slots (bg, agents) by Eq. 7, object slots by Eq. 6 + concept memory."""
 
     MODES = ("mixed", "all_block")
+    READOUTS = ("replace", "residual")
 
     def __init__(self, num_slots: int, slot_dim: int, num_special: int, num_blocks: int, num_prototypes: int,
-                 mlp_hidden: int, mode: str = "mixed") -> None:
+                 mlp_hidden: int, mode: str = "mixed", memory_readout: str = "replace") -> None:
         super().__init__()
         if mode not in self.MODES:
             raise ValueError(f"block-slot mode must be one of {self.MODES}, got {mode!r}")
+        if memory_readout not in self.READOUTS:
+            raise ValueError(f"memory_readout must be one of {self.READOUTS}, got {memory_readout!r}")
+        self.memory_readout = memory_readout
         if num_blocks < 1 or slot_dim % num_blocks:
             raise ValueError(f"slot_dim {slot_dim} must split into num_blocks={num_blocks} equal blocks")
         if num_prototypes < 1:
@@ -131,6 +139,7 @@ class BlockSlotUpdate(nn.Module):
         out = []
         if s:
             out.append(self.special(slots[:, :s], updates[:, :s]))
-        blocks = self.memory(self.block_step(slots[:, s:], updates[:, s:]))
+        blocks = self.block_step(slots[:, s:], updates[:, s:])
+        blocks = self.memory(blocks) + blocks if self.memory_readout == "residual" else self.memory(blocks)
         out.append(blocks.flatten(-2).to(out[0].dtype if out else blocks.dtype))
         return torch.cat(out, dim=1) if len(out) > 1 else out[0]

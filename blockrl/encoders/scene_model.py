@@ -34,7 +34,7 @@ class SceneModel(nn.Module):
                  slot_iters: int = 3, slot_mlp_hidden: int = 128, ray_encoding: dict | None = None,
                  encoder: dict | None = None, decoder: dict | None = None, lambda_bg: float = 0.0,
                  lambda_agent: float = 0.0, render_chunk: int = 8192, slot_competition: bool = True,
-                 slot_init: str = "learned") -> None:
+                 slot_init: str = "learned", memory_readout: str = "replace") -> None:
         super().__init__()
         self._config = _plain({k: v for k, v in locals().items() if k in _ARGS})
         if slot_update not in SLOT_UPDATES:
@@ -52,7 +52,8 @@ class SceneModel(nn.Module):
             update = VanillaUpdate(slot_dim, slot_mlp_hidden)
         else:
             update = BlockSlotUpdate(num_slots, slot_dim, num_special, num_blocks, num_prototypes, slot_mlp_hidden,
-                                     mode="mixed" if slot_update == "blockslot" else "all_block")
+                                     mode="mixed" if slot_update == "blockslot" else "all_block",
+                                     memory_readout=memory_readout)
         self.slot_attention = SlotAttention(num_slots, slot_dim, self.encoder.out_dim, slot_iters,
                                             slot_mlp_hidden, update=update, competition=bool(slot_competition),
                                             init_mode=slot_init)

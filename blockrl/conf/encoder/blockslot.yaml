@@ -12,6 +12,7 @@ num_blocks: ${scale.encoder.num_blocks}
 num_prototypes: ${scale.encoder.num_prototypes}
 slot_iters: ${scale.encoder.slot_iters}
 slot_init: learned      # learned (OSRT: fixed learned starts) | gaussian (Locatello et al.: sampled in training, mean in eval)
+memory_readout: replace  # concept-memory readout: replace (the paper) | residual (block + readout)
 slot_mlp_hidden: ${scale.encoder.slot_mlp_hidden}
 ray_encoding: ${scale.encoder.ray_encoding}
 encoder: ${scale.encoder.srt}
