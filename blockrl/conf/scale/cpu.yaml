@@ -1,4 +1,4 @@
-# scale=cpu: scale=small plus the pretraining recipe that found objects on 2 CPU cores (README > Object discovery):
+# scale=cpu: scale=small plus the pretraining recipe that found objects on 2 CPU cores (README, "Object discovery"):
 # 32x32 datasets, batch 32 x 256 rays, the mixture decoder and the table-plane ray code. Policies, RL and the
 # encoder's widths are scale=small's.
 defaults:
