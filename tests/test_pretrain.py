@@ -70,6 +70,22 @@ def test_stop_at_logs_its_final_evaluation_at_the_step_it_stopped(tmp_path):
     assert on_disk["status"] == "stopped_at" and on_disk["step"] == 4
 
 
+def test_mask_losses_join_at_mask_start(tmp_path):
+    """mask_start=S: the loss is the reconstruction alone before step S, then adds lambda * mask terms."""
+    import csv
+
+    pretrain.run(cfg_for(tmp_path, "steps=4", "eval_every=0", "log_every=1", "mask_start=2", "encoder=blockslot"))
+    with open(tmp_path / "pretrain.csv", newline="") as f:
+        rows = {int(r["step"]): r for r in csv.DictReader(f) if r["loss"]}
+    for step in (1, 2):  # steps 0 and 1 (logged as done = 1, 2): mask losses off
+        assert float(rows[step]["loss"]) == pytest.approx(float(rows[step]["recon"]))
+        assert float(rows[step]["mask_bg"]) > 0  # still computed and logged
+    for step in (3, 4):
+        assert float(rows[step]["loss"]) > float(rows[step]["recon"]) + 1e-4
+    with pytest.raises(ValueError, match="mask_start"):
+        pretrain.run(cfg_for(tmp_path / "bad", "steps=1", "mask_start=-1"))
+
+
 def test_resume_refuses_another_config(tmp_path):
     pretrain.run(cfg_for(tmp_path, "steps=1", "eval_every=0"))
     with pytest.raises(ValueError, match="another encoder config"):

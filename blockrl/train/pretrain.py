@@ -330,7 +330,13 @@ def run(cfg: DictConfig) -> dict:
     evaluated_at = -1  # step of the last periodic evaluation (the final one is skipped when it would repeat it)
     gnorm = torch.zeros(())
     bar = tqdm(range(start, steps), initial=start, total=steps, desc="pretrain", disable=not main or not cfg.progress)
+    mask_start = int(cfg.get("mask_start") or 0)
+    if mask_start < 0:
+        raise ValueError(f"mask_start must be >= 0 (a step), got {mask_start}")
+    mask_lambdas = (model.lambda_bg, model.lambda_agent)
     for step in bar:
+        # mask losses join at mask_start (a function of the step alone, so resuming stays exact)
+        model.lambda_bg, model.lambda_agent = mask_lambdas if step >= mask_start else (0.0, 0.0)
         batch = _to(data.train_batch(step), device)
         with torch.autocast(device.type, dtype=amp_dtype or torch.float32, enabled=amp_dtype is not None):
             terms = loss_mod(batch)
@@ -377,6 +383,7 @@ def run(cfg: DictConfig) -> dict:
         if stop_here:
             status = "stopped_at"
             break
+    model.lambda_bg, model.lambda_agent = mask_lambdas
     wall = time.perf_counter() - t0
     digest = weights_digest(model)
     digests = [digest]
