@@ -26,6 +26,9 @@ import blockrl  # noqa: F401  (MUJOCO_GL, import order)
 import torch
 import torch.nn.functional as F
 
+from blockrl.policies.bench import SCALES
+from blockrl.train.pretrain import cpu_has_fast_bf16
+
 
 def best_cpu_ms(fn, n: int, repeats: int) -> float:
     for _ in range(3):
@@ -41,7 +44,6 @@ def best_cpu_ms(fn, n: int, repeats: int) -> float:
 
 def critic_levers(policy: str, args) -> dict:
     from blockrl.encoders.state import StateEncoder
-    from blockrl.policies.bench import SCALES
     from blockrl.policies.factory import get_policy
 
     layout = StateEncoder(args.num_objects).layout
@@ -99,7 +101,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch-size", type=int, default=256)
     ap.add_argument("--num-objects", type=int, default=1)
-    ap.add_argument("--scale", default="small", choices=["tiny", "small", "paper"])
+    ap.add_argument("--scale", default="small", choices=sorted(SCALES))
     ap.add_argument("--policies", default="eit,bt")
     ap.add_argument("--n", type=int, default=10, help="calls per timed block")
     ap.add_argument("--repeats", type=int, default=5, help="timed blocks; the minimum is reported")
@@ -109,8 +111,7 @@ def main() -> None:
     warnings.simplefilter("ignore")
     out = {"benchmark": "rl_update_levers", "batch_size": args.batch_size, "num_objects": args.num_objects,
            "policy_scale": args.scale, "torch_threads": args.threads, "torch": torch.__version__,
-           "cpu_bf16": torch.backends.mkldnn.is_available() and "amx" in open("/proc/cpuinfo").read()
-           if os.path.exists("/proc/cpuinfo") else None,
+           "cpu_fast_bf16": cpu_has_fast_bf16(),
            "load_avg_1min": os.getloadavg()[0],
            "critic": [critic_levers(p, args) for p in args.policies.split(",")],
            "attention": attention_levers(args)}

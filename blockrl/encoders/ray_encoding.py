@@ -38,7 +38,8 @@ class OctaveEncoding(nn.Module):
 
 
 class RayEncoder(nn.Module):
-    """Encodes ``(origins [..., 3], dirs [..., 3]) -> [..., out_dim]`` with ``out_dim = 6 * (n_o + n_d)``."""
+    """Encodes ``(origins [..., 3], dirs [..., 3]) -> [..., out_dim]``, ``out_dim = 6 * (n_o + n_d) + 4 * n_p``:
+    the origin code, then :meth:`pixel_code` (direction, and table-plane hit when ``plane_octaves > 0``)."""
 
     def __init__(self, origin_octaves: int = 8, origin_start: int = -2, dir_octaves: int = 8,
                  dir_start: int = 0, plane_octaves: int = 0, plane_start: int = -1, plane_height: float = 0.0,
@@ -64,7 +65,11 @@ class RayEncoder(nn.Module):
         if origins.shape[-1] != 3 or dirs.shape != origins.shape:
             raise ValueError(f"ray origins and dirs must both be [..., 3]; got {tuple(origins.shape)}, "
                              f"{tuple(dirs.shape)}")
-        parts = [self.origin(origins), self.dir(dirs)]
-        if self.plane is not None:
-            parts.append(self.plane(self.plane_hit(origins, dirs)))
-        return torch.cat(parts, dim=-1)
+        return torch.cat([self.origin(origins), self.pixel_code(origins, dirs)], dim=-1)
+
+    def pixel_code(self, origins: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
+        """The part of the code that varies across one camera's pixels: direction (+ table-plane hit)."""
+        code = self.dir(dirs)
+        if self.plane is None:
+            return code
+        return torch.cat([code, self.plane(self.plane_hit(origins, dirs))], dim=-1)

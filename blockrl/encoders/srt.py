@@ -146,10 +146,8 @@ class SRTEncoder(nn.Module):
         origins, dirs = image_rays(ext, intrinsics.flatten(0, -3).float(), height, width)
         no = 6 * self.ray_encoder.origin.num_octaves
         w = self.stem.ray_conv.weight  # [C, no + nd (+ plane), 3, 3]
-        pixel_code = self.ray_encoder.dir(dirs)
-        if self.ray_encoder.plane is not None:  # where each pixel's ray meets the table: varies per pixel too
-            pixel_code = torch.cat([pixel_code, self.ray_encoder.plane(self.ray_encoder.plane_hit(origins, dirs))], -1)
-        part = F.conv2d(pixel_code.unflatten(1, (height, width)).permute(0, 3, 1, 2), w[:, no:], padding=1)
+        pixel_code = self.ray_encoder.pixel_code(origins, dirs).unflatten(1, (height, width)).permute(0, 3, 1, 2)
+        part = F.conv2d(pixel_code, w[:, no:], padding=1)
         per_tap = torch.einsum("bc,oct->bot", self.ray_encoder.origin(ext[:, :3, 3]), w[:, :no].flatten(2))
         return part + torch.einsum("bot,thw->bohw", per_tap, self._tap_masks(height, width, ext.device))
 

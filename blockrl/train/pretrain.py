@@ -275,6 +275,9 @@ def run(cfg: DictConfig) -> dict:
         torch.set_num_threads(int(cfg.threads))
     elif world > 1 and device.type == "cpu":
         torch.set_num_threads(max(1, (os.cpu_count() or 1) // world))
+    mask_start = int(cfg.get("mask_start") or 0)
+    if mask_start < 0:  # checked before out/ is touched
+        raise ValueError(f"mask_start must be >= 0 (a step), got {mask_start}")
     out = prepare_out(cfg.out)
     main = rank == 0
     torch.manual_seed(int(cfg.seed))  # same init on every rank (DDP also broadcasts rank 0's weights)
@@ -330,9 +333,6 @@ def run(cfg: DictConfig) -> dict:
     evaluated_at = -1  # step of the last periodic evaluation (the final one is skipped when it would repeat it)
     gnorm = torch.zeros(())
     bar = tqdm(range(start, steps), initial=start, total=steps, desc="pretrain", disable=not main or not cfg.progress)
-    mask_start = int(cfg.get("mask_start") or 0)
-    if mask_start < 0:
-        raise ValueError(f"mask_start must be >= 0 (a step), got {mask_start}")
     mask_lambdas = (model.lambda_bg, model.lambda_agent)
     for step in bar:
         # mask losses join at mask_start (a function of the step alone, so resuming stays exact)

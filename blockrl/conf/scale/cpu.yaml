@@ -11,7 +11,6 @@ encoder:
   ray_encoding: {plane_octaves: 6, plane_start: -1}
   decoder: {kind: mixture}
 pretrain:
-  steps: 20000
   batch_size: 32
   rays_per_scene: 256
   eval_every: 500
