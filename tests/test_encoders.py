@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+import torch.nn.functional as F
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
@@ -170,6 +171,41 @@ def test_memory_readout_replace_or_residual():
     with pytest.raises(ValueError, match="memory_readout"):
         BlockSlotUpdate(**kw, memory_readout="gated")
     assert small_model(memory_readout="residual").slot_attention.update.memory_readout == "residual"
+
+
+def test_memory_norm_reads_layer_normed_prototypes():
+    """memory_norm: attention of the normed block over per-block layer-normed prototypes, read out as those
+    prototypes; sharper than the raw memory, whose readout is near the prototypes' mean."""
+    torch.manual_seed(0)
+    kw = dict(num_slots=5, slot_dim=16, num_special=1, num_blocks=4, num_prototypes=6, mlp_hidden=32)
+    raw, normed = BlockSlotUpdate(**kw), BlockSlotUpdate(**kw, memory_norm=True)
+    blocks = torch.randn(2, 4, 4, 4)  # [B, n, M, d]
+    mem = normed.memory
+    p = F.layer_norm(mem.prototypes, (4,)) * mem.memory_norm.weight[:, None] + mem.memory_norm.bias[:, None]
+    q = F.layer_norm(blocks, (4,)) * mem.norm.weight + mem.norm.bias
+    attn = torch.softmax(torch.einsum("bnmd,mkd->bnmk", q, p) / 2.0, -1)
+    torch.testing.assert_close(mem(blocks), torch.einsum("bnmk,mkd->bnmd", attn, p))
+    raw_attn = torch.softmax(torch.einsum("bnmd,mkd->bnmk", raw.memory.norm(blocks), raw.memory.prototypes) / 2.0, -1)
+    assert attn.amax(-1).mean() > raw_attn.amax(-1).mean() + 0.1
+    assert small_model(memory_norm=True).slot_attention.update.memory.memory_norm is not None
+
+
+def test_mask_loss_bce_is_cross_entropy_of_role_weights(scenes):
+    torch.manual_seed(0)
+    m = small_model(lambda_bg=0.3, lambda_agent=0.7, mask_loss="bce")
+    b = scenes.batch(torch.tensor([0, 1]), 3, 64)
+    out = m.loss(b)
+    with torch.no_grad():
+        slots = m.encode(b["input_pixels"], b["input_extrinsics"], b["input_intrinsics"])
+        rgb, w = m.render(slots, b["target_origins"], b["target_dirs"])
+        seg = b["target_seg"]
+        xent = lambda p, y: -(y * p.log() + (1 - y) * (1 - p).log()).mean()  # noqa: E731
+        bg, ag = xent(w[..., 0], (seg == 0).float()), xent(w[..., 1], (seg == 1).float())
+    torch.testing.assert_close(out["mask_bg"], bg)
+    torch.testing.assert_close(out["mask_agent"], ag)
+    torch.testing.assert_close(out["loss"], ((rgb - b["target_rgb"]) ** 2).mean() + 0.3 * bg + 0.7 * ag)
+    with pytest.raises(ValueError, match="mask_loss"):
+        small_model(mask_loss="dice")
 
 
 def test_block_independence():

@@ -88,17 +88,28 @@ class GroupUpdate(nn.Module):
 
 
 class ConceptMemory(nn.Module):
-    """Per-block memory of K prototypes ``[M, K, d]``; each block is replaced by its attention readout."""
+    """Per-block memory of K prototypes ``[M, K, d]``; each block is replaced by its attention readout.
 
-    def __init__(self, num_blocks: int, num_prototypes: int, block_dim: int) -> None:
+    ``normalize=False`` keeps raw prototypes of norm ~1: the query is layer-normed (norm ~sqrt(d)), so the
+    attention logits have std ~d^-0.5 and the readout is close to the prototypes' mean, with norm ~K^-0.5.
+    ``normalize=True`` layer-norms the prototypes too (per block, learned affine; SysBinder reads its memory that
+    way): logits of std ~1, so blocks pick prototypes from the start, and a readout at the slots' scale.
+    """
+
+    def __init__(self, num_blocks: int, num_prototypes: int, block_dim: int, normalize: bool = False) -> None:
         super().__init__()
-        self.prototypes = nn.Parameter(torch.randn(num_blocks, num_prototypes, block_dim) * block_dim ** -0.5)
+        scale = 1.0 if normalize else block_dim ** -0.5
+        self.prototypes = nn.Parameter(torch.randn(num_blocks, num_prototypes, block_dim) * scale)
         self.norm = GroupLayerNorm(num_blocks, block_dim)
+        self.memory_norm = GroupLayerNorm(num_blocks, block_dim) if normalize else None
 
     def forward(self, blocks: torch.Tensor) -> torch.Tensor:
         """``blocks [B, n, M, d] -> [B, n, M, d]``: block m attends over memory m only (M heads)."""
         q = self.norm(blocks).transpose(1, 2)  # [B, M, n, d]
-        mem = self.prototypes.to(q.dtype).unsqueeze(0).expand(q.shape[0], -1, -1, -1)  # [B, M, K, d]
+        mem = self.prototypes
+        if self.memory_norm is not None:
+            mem = self.memory_norm(mem.transpose(0, 1)).transpose(0, 1)  # [K, M, d]: per-block affine
+        mem = mem.to(q.dtype).unsqueeze(0).expand(q.shape[0], -1, -1, -1)  # [B, M, K, d]
         return F.scaled_dot_product_attention(q, mem, mem).transpose(1, 2)
 
 
@@ -109,7 +120,8 @@ class BlockSlotUpdate(nn.Module):
     READOUTS = ("replace", "residual")
 
     def __init__(self, num_slots: int, slot_dim: int, num_special: int, num_blocks: int, num_prototypes: int,
-                 mlp_hidden: int, mode: str = "mixed", memory_readout: str = "replace") -> None:
+                 mlp_hidden: int, mode: str = "mixed", memory_readout: str = "replace",
+                 memory_norm: bool = False) -> None:
         super().__init__()
         if mode not in self.MODES:
             raise ValueError(f"block-slot mode must be one of {self.MODES}, got {mode!r}")
@@ -127,7 +139,7 @@ class BlockSlotUpdate(nn.Module):
         self.num_blocks, self.block_dim = num_blocks, slot_dim // num_blocks
         self.special = GroupUpdate(self.num_special, slot_dim, mlp_hidden) if self.num_special else None
         self.blocks = GroupUpdate(num_blocks, self.block_dim, max(1, mlp_hidden // num_blocks))
-        self.memory = ConceptMemory(num_blocks, num_prototypes, self.block_dim)
+        self.memory = ConceptMemory(num_blocks, num_prototypes, self.block_dim, normalize=memory_norm)
 
     def block_step(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """Eq. 6 on block-slots ``[B, n, D]`` before the prototype readout, as ``[B, n, M, d]``."""

@@ -25,6 +25,7 @@ from blockrl.encoders.srt import SRTEncoder
 from blockrl.utils.io import load_checkpoint, save_checkpoint
 
 SLOT_UPDATES = ("vanilla", "blockslot", "all_blockslot")
+MASK_LOSSES = ("paper", "bce")
 BATCH_KEYS = ("input_pixels", "input_extrinsics", "input_intrinsics", "target_origins", "target_dirs", "target_rgb")
 
 
@@ -34,9 +35,13 @@ class SceneModel(nn.Module):
                  slot_iters: int = 3, slot_mlp_hidden: int = 128, ray_encoding: dict | None = None,
                  encoder: dict | None = None, decoder: dict | None = None, lambda_bg: float = 0.0,
                  lambda_agent: float = 0.0, render_chunk: int = 8192, slot_competition: bool = True,
-                 slot_init: str = "learned", memory_readout: str = "replace") -> None:
+                 slot_init: str = "learned", memory_readout: str = "replace",
+                 memory_norm: bool = False, mask_loss: str = "paper") -> None:
         super().__init__()
         self._config = _plain({k: v for k, v in locals().items() if k in _ARGS})
+        if mask_loss not in MASK_LOSSES:
+            raise ValueError(f"mask_loss must be one of {MASK_LOSSES}, got {mask_loss!r}")
+        self.mask_loss = mask_loss
         if slot_update not in SLOT_UPDATES:
             raise ValueError(f"slot_update must be one of {SLOT_UPDATES}, got {slot_update!r}")
         if num_agent_slots < 0 or num_slots < 2 + num_agent_slots:
@@ -53,7 +58,7 @@ class SceneModel(nn.Module):
         else:
             update = BlockSlotUpdate(num_slots, slot_dim, num_special, num_blocks, num_prototypes, slot_mlp_hidden,
                                      mode="mixed" if slot_update == "blockslot" else "all_block",
-                                     memory_readout=memory_readout)
+                                     memory_readout=memory_readout, memory_norm=bool(memory_norm))
         self.slot_attention = SlotAttention(num_slots, slot_dim, self.encoder.out_dim, slot_iters,
                                             slot_mlp_hidden, update=update, competition=bool(slot_competition),
                                             init_mode=slot_init)
@@ -115,8 +120,14 @@ class SceneModel(nn.Module):
         return self.render(self.encode(pixels, cam_extrinsics, cam_intrinsics), ray_origins, ray_dirs)
 
     def loss(self, batch) -> dict[str, torch.Tensor]:
-        """Eq. 5 on a loader batch: ``recon`` (Eq. 3, mean over rays and channels) + lambda * mask losses (Eq. 4,
-        averaged over sampled rays instead of summed, so lambdas are relative to ``recon``)."""
+        """Eq. 5 on a loader batch: ``recon`` (Eq. 3, mean over rays and channels) + lambda * mask losses, averaged
+        over sampled rays instead of summed, so lambdas are relative to ``recon``.
+
+        ``mask_loss="paper"`` is Eq. 4, ``|w_role * rgb - m_gt * target|^2``. Its gradient on a slot-weight logit
+        carries a factor ``w (1 - w)``: once the background slot owns a pixel (``w_bg -> 1``), an object pixel no
+        longer pushes it away. ``"bce"`` is the binary cross-entropy of ``w_role`` against ``m_gt``, whose logit
+        gradient ``w - m`` does not vanish there.
+        """
         missing = [k for k in BATCH_KEYS if k not in batch.keys()]
         if missing:
             raise KeyError(f"batch lacks {missing}; a SceneModel batch needs {list(BATCH_KEYS)} (+ target_seg)")
@@ -133,8 +144,11 @@ class SceneModel(nn.Module):
             if self._layout.agent:
                 terms.append(("mask_agent", self._layout.agent, seg == 1, self.lambda_agent))
             for name, idx, gt, lam in terms:
-                w_role = w[..., list(idx)].sum(-1, keepdim=True)
-                m = ((w_role * rgb - gt.unsqueeze(-1).float() * target) ** 2).sum(-1).mean()
+                w_role = w[..., list(idx)].sum(-1)
+                if self.mask_loss == "bce":
+                    m = F.binary_cross_entropy(w_role.float().clamp(1e-6, 1 - 1e-6), gt.float())
+                else:
+                    m = ((w_role.unsqueeze(-1) * rgb - gt.unsqueeze(-1).float() * target) ** 2).sum(-1).mean()
                 out[name] = m
                 if lam:
                     total = total + lam * m

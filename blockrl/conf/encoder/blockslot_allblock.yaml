@@ -13,10 +13,12 @@ num_prototypes: ${scale.encoder.num_prototypes}
 slot_iters: ${scale.encoder.slot_iters}
 slot_init: learned      # learned (OSRT: fixed learned starts) | gaussian (Locatello et al.: sampled in training, mean in eval)
 memory_readout: replace  # concept-memory readout: replace (the paper) | residual (block + readout)
+memory_norm: false       # layer-norm the prototypes before the readout (SysBinder's memory); false: raw prototypes
 slot_mlp_hidden: ${scale.encoder.slot_mlp_hidden}
 ray_encoding: ${scale.encoder.ray_encoding}
 encoder: ${scale.encoder.srt}
 decoder: ${scale.encoder.decoder}
 lambda_bg: ${scale.encoder.lambda_mask}
 lambda_agent: ${scale.encoder.lambda_mask}
+mask_loss: paper          # paper (Eq. 4: weighted-colour error) | bce (cross-entropy of the role's slot weight)
 render_chunk: 8192
