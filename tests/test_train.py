@@ -136,6 +136,33 @@ def test_short_run_writes_checkpoint_metrics_and_learns_on_her_batches(full_run)
     assert tr.explore.epsilon == pytest.approx(0.15) and tr.explore.sigma == pytest.approx(0.1)  # decayed by 8 eps
 
 
+def test_init_from_starts_a_two_object_run_from_a_one_object_run(full_run, tmp_path):
+    """init_from: the networks and normaliser of another run (any object count for EIT), then fresh training."""
+    src, _, src_out = full_run
+    cfg = make_cfg(frames=24, normalize_slots=False)
+    cfg["env"]["num_objects"] = cfg["encoder"]["num_objects"] = 2
+    cfg["init_from"] = str(src_out)
+    tr = Trainer(cfg, tmp_path / "two")
+    tr.warm_start(src_out / "checkpoint.pt")
+    for k, v in src.loss.state_dict().items():
+        torch.testing.assert_close(tr.loss.state_dict()[k], v)
+    assert tr.layout.objects == (2, 3) and tr.state["frames"] == 0
+    m = tr.run(progress=False)
+    assert m["status"] == "done" and m["frames"] == 24
+    with pytest.raises(FileNotFoundError, match="init_from=.*no blockrl-train checkpoint"):
+        Trainer(cfg, tmp_path / "missing").warm_start(tmp_path / "nowhere")
+    wide = make_cfg(normalize_slots=False)
+    wide["policy"] = {**POLICY, "embed_dim": 32}
+    with pytest.raises(ValueError, match="networks do not fit"):
+        Trainer(wide, tmp_path / "wide").warm_start(src_out)
+    mlp = make_cfg(normalize_slots=False)
+    mlp["policy"] = {"_target_": "blockrl.policies.MLPPolicy", "mlp_hidden": 16, "num_layers": 1}
+    with pytest.raises(ValueError, match="trained with policy blockrl.policies.EITPolicy"):
+        Trainer(mlp, tmp_path / "mlp").warm_start(src_out)
+    with pytest.raises(ValueError, match="normalize_slots"):
+        Trainer(make_cfg(normalize_slots=True), tmp_path / "norm").warm_start(src_out)
+
+
 def test_resume_is_exact(full_run, tmp_path):
     full = full_run[0]
     part = Trainer(make_cfg(frames=24), tmp_path / "part")

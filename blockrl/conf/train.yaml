@@ -12,6 +12,8 @@ defaults:
 
 frames: ${scale.rl.frames}   # env steps to train for (a list: per object count 1/2/3)
 resume: false                # continue out/checkpoint.pt exactly
+init_from: null              # a blockrl-train run (or its checkpoint.pt) to start the networks and normaliser from
+                             # (e.g. a 1-object policy for 2 objects); ignored when resuming
 progress: true
 device: cpu                  # auto | cpu | cuda: where the frozen encoder, the replay and the updates run (envs: CPU)
 threads: 1                   # torch intra-op threads (null: torch default); small nets + a shared CPU run best on 1

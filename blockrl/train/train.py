@@ -417,6 +417,40 @@ class Trainer:
         torch.set_rng_state(ckpt["rng"]["torch"])
         return True
 
+    def warm_start(self, source) -> None:
+        """Start from another ``blockrl-train`` run's networks (actor, critics, their targets) and slot
+        normaliser, e.g. a 1-object policy for the 2-object task: the attention policies take any number of object
+        slots with the same weights. Optimiser state, replay, counters and the exploration schedule start fresh."""
+        from pathlib import Path
+
+        from blockrl.utils.io import load_checkpoint
+
+        path = Path(source)
+        path = path / "checkpoint.pt" if path.is_dir() else path
+        if not path.exists():
+            raise FileNotFoundError(f"init_from={source}: no blockrl-train checkpoint at {path}")
+        ckpt = load_checkpoint(path)
+        if "loss" not in ckpt:
+            raise ValueError(f"init_from={source}: {path} is not a blockrl-train checkpoint (it has no 'loss' state)")
+        theirs = (ckpt.get("config") or {}).get("policy", {}).get("_target_")
+        ours = (self.cfg.get("policy") or {}).get("_target_")
+        if theirs and ours and theirs != ours:
+            raise ValueError(f"init_from={source} was trained with policy {theirs}; this run uses {ours}")
+        mine = self.loss.state_dict()
+        bad = [f"{k}: {tuple(v.shape)} there, {tuple(mine[k].shape) if k in mine else 'absent'} here"
+               for k, v in ckpt["loss"].items() if k not in mine or mine[k].shape != v.shape]
+        bad += [f"{k}: absent there" for k in mine if k not in ckpt["loss"]]
+        if bad:
+            raise ValueError(f"init_from={source}: its networks do not fit this run's (policy sizes or slot width "
+                             f"differ); {len(bad)} tensors, e.g. " + "; ".join(bad[:3]))
+        self.loss.load_state_dict(ckpt["loss"])
+        if (ckpt.get("normalizer") is not None) != (self.normalizer is not None):
+            raise ValueError(f"init_from={source} was trained with rl.normalize_slots="
+                             f"{str(ckpt.get('normalizer') is not None).lower()}; use the same setting")
+        if self.normalizer is not None:
+            self.normalizer.load_state_dict(ckpt["normalizer"])
+        print(f"[blockrl-train] networks and normaliser from {path} (trained {ckpt['state']['frames']} frames)")
+
     # -------------------------------------------------------------- training steps
     def _schedule(self) -> None:
         final, start, end = self.decay
@@ -511,8 +545,11 @@ class Trainer:
             print(f"[blockrl-train] resumed from {self.out}/checkpoint.pt at frame {self.state['frames']}")
             if self.logger is not None:
                 self.logger.truncate(int(self.state["frames"]))
-        elif int(self.rl.get("demo_episodes") or 0) > 0 and self.state["frames"] == 0:
-            self.add_demonstrations(int(self.rl["demo_episodes"]))
+        else:
+            if self.cfg.get("init_from"):
+                self.warm_start(self.cfg["init_from"])
+            if int(self.rl.get("demo_episodes") or 0) > 0 and self.state["frames"] == 0:
+                self.add_demonstrations(int(self.rl["demo_episodes"]))
         per_iter = self.num_envs * self.T
         remaining = self.frames - self.state["frames"]
         if remaining <= 0:
