@@ -208,6 +208,28 @@ def test_mask_loss_bce_is_cross_entropy_of_role_weights(scenes):
         small_model(mask_loss="dice")
 
 
+def test_mask_loss_balanced_averages_each_class_separately(scenes):
+    """balanced: Eq. 4's error averaged over the role's rays and over the other rays, then the two means
+    averaged; equal to the paper's plain mean when the two classes are equally many."""
+    torch.manual_seed(0)
+    m = small_model(lambda_bg=0.3, lambda_agent=0.7, mask_loss="balanced")
+    b = scenes.batch(torch.tensor([0, 1]), 3, 64)
+    out = m.loss(b)
+    with torch.no_grad():
+        slots = m.encode(b["input_pixels"], b["input_extrinsics"], b["input_intrinsics"])
+        rgb, w = m.render(slots, b["target_origins"], b["target_dirs"])
+        t, seg = b["target_rgb"], b["target_seg"]
+        for name, slot, sid in (("mask_bg", 0, 0), ("mask_agent", 1, 1)):
+            gt = seg == sid
+            err = ((w[..., slot:slot + 1] * rgb - gt.float()[..., None] * t) ** 2).sum(-1)
+            assert gt.any() and (~gt).any()
+            torch.testing.assert_close(out[name], 0.5 * (err[gt].mean() + err[~gt].mean()))
+    from blockrl.encoders.scene_model import _balanced_mean
+    err, half = torch.rand(6), torch.tensor([1, 0, 1, 0, 1, 0], dtype=torch.bool)
+    torch.testing.assert_close(_balanced_mean(err, half), err.mean())
+    torch.testing.assert_close(_balanced_mean(err, torch.ones(6, dtype=torch.bool)), 0.5 * err.mean())
+
+
 def test_block_independence():
     torch.manual_seed(0)
     upd = BlockSlotUpdate(num_slots=5, slot_dim=16, num_special=2, num_blocks=4, num_prototypes=5, mlp_hidden=32)

@@ -25,7 +25,7 @@ from blockrl.encoders.srt import SRTEncoder
 from blockrl.utils.io import load_checkpoint, save_checkpoint
 
 SLOT_UPDATES = ("vanilla", "blockslot", "all_blockslot")
-MASK_LOSSES = ("paper", "bce")
+MASK_LOSSES = ("paper", "bce", "balanced")
 BATCH_KEYS = ("input_pixels", "input_extrinsics", "input_intrinsics", "target_origins", "target_dirs", "target_rgb")
 
 
@@ -126,7 +126,12 @@ class SceneModel(nn.Module):
         ``mask_loss="paper"`` is Eq. 4, ``|w_role * rgb - m_gt * target|^2``. Its gradient on a slot-weight logit
         carries a factor ``w (1 - w)``: once the background slot owns a pixel (``w_bg -> 1``), an object pixel no
         longer pushes it away. ``"bce"`` is the binary cross-entropy of ``w_role`` against ``m_gt``, whose logit
-        gradient ``w - m`` does not vanish there.
+        gradient ``w - m`` does not vanish there. ``"balanced"`` is Eq. 4's term averaged over the role's pixels
+        and over the other pixels separately, then the two means averaged: the background is ~90% of the rays, so
+        under a plain mean the quickest descent is to raise the background slot's weight on every ray, objects
+        included (measured: from a model with formed object slots, its weight on object pixels went from 0.24 to
+        0.93 within 25 steps, and the object slots lost every object pixel); balanced, a weight raised everywhere
+        gains on one half what it loses on the other.
         """
         missing = [k for k in BATCH_KEYS if k not in batch.keys()]
         if missing:
@@ -148,7 +153,8 @@ class SceneModel(nn.Module):
                 if self.mask_loss == "bce":
                     m = F.binary_cross_entropy(w_role.float().clamp(1e-6, 1 - 1e-6), gt.float())
                 else:
-                    m = ((w_role.unsqueeze(-1) * rgb - gt.unsqueeze(-1).float() * target) ** 2).sum(-1).mean()
+                    err = ((w_role.unsqueeze(-1) * rgb - gt.unsqueeze(-1).float() * target) ** 2).sum(-1)
+                    m = err.mean() if self.mask_loss == "paper" else _balanced_mean(err, gt)
                 out[name] = m
                 if lam:
                     total = total + lam * m
@@ -170,6 +176,14 @@ class SceneModel(nn.Module):
 
 
 _ARGS = [p for p in inspect.signature(SceneModel.__init__).parameters if p != "self"]
+
+
+def _balanced_mean(err: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """Mean of ``err`` over the ``gt`` rays and over the others, averaged (a class that is absent counts 0)."""
+    gt = gt.to(err.dtype)
+    inside = (err * gt).sum() / gt.sum().clamp_min(1)
+    outside = (err * (1 - gt)).sum() / (1 - gt).sum().clamp_min(1)
+    return 0.5 * (inside + outside)
 
 
 def _plain(obj: Any) -> Any:
