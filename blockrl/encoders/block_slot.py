@@ -9,9 +9,10 @@ Slot competition is the slot attention of :mod:`blockrl.encoders.slot_attention`
 - then every block reads its concept memory of K learned prototypes by dot-product attention
   (``F.scaled_dot_product_attention`` with the M blocks as heads); the readout replaces the block
   (``memory_readout="replace"``, the paper), or is added to it (``"residual"``). Replacing makes every object
-  slot a convex mix of the same prototypes: early in training the attention is near uniform, so all object slots
-  come out nearly identical (pairwise distance ~0.005) and cannot tell objects apart; the residual readout keeps
-  what the slot attended to.
+  slot a convex mix of the same prototypes. With raw prototypes (``memory_norm=False``) the attention stays near
+  uniform, so the object slots come out nearly identical (pairwise distance 0.02 of their norm at init, 0.17
+  after 4k steps, against OSRT's 0.83) and cannot tell objects apart; layer-normed prototypes (``memory_norm``,
+  the config default) give attention logits of unit scale and slots that differ (0.34 at init).
 
 ``mode="all_block"`` (App. B.4 ablation) sends every slot, background and agent included, down the block path.
 """

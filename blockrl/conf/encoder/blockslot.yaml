@@ -13,7 +13,8 @@ num_prototypes: ${scale.encoder.num_prototypes}
 slot_iters: ${scale.encoder.slot_iters}
 slot_init: learned      # learned (OSRT: fixed learned starts) | gaussian (Locatello et al.: sampled in training, mean in eval)
 memory_readout: replace  # concept-memory readout: replace (the paper) | residual (block + readout)
-memory_norm: false       # layer-norm the prototypes before the readout (SysBinder's memory); false: raw prototypes
+memory_norm: true        # layer-norm the prototypes before the readout, as SysBinder reads its memory (the paper is
+                         # silent); false: raw prototypes, whose soft readout collapses the object slots onto each other
 slot_mlp_hidden: ${scale.encoder.slot_mlp_hidden}
 ray_encoding: ${scale.encoder.ray_encoding}
 encoder: ${scale.encoder.srt}
