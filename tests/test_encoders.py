@@ -230,6 +230,18 @@ def test_mask_loss_balanced_averages_each_class_separately(scenes):
     torch.testing.assert_close(_balanced_mean(err, torch.ones(6, dtype=torch.bool)), 0.5 * err.mean())
 
 
+def test_scale_cpu_block_slot_recipe():
+    """scale=cpu: memory_norm and the balanced mask loss from step 2000; other scales keep Eq. 4 from step 0."""
+    cpu = encoder_cfg("blockslot", "scale=cpu")
+    assert cpu.memory_norm is True and cpu.mask_loss == "balanced"
+    assert encoder_cfg("blockslot", "scale=paper").mask_loss == "paper"
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        starts = {sc: compose("pretrain", overrides=["data=synthetic", "out=/tmp/unused", f"scale={sc}"]).mask_start
+                  for sc in ("cpu", "small", "paper")}
+    assert starts == {"cpu": 2000, "small": 0, "paper": 0}
+    assert small_model(mask_loss=cpu.mask_loss, memory_norm=cpu.memory_norm).mask_loss == "balanced"
+
+
 def test_block_independence():
     torch.manual_seed(0)
     upd = BlockSlotUpdate(num_slots=5, slot_dim=16, num_special=2, num_blocks=4, num_prototypes=5, mlp_hidden=32)

@@ -32,7 +32,7 @@ ckpt_every: ${scale.pretrain.ckpt_every}
 log_every: 10
 render_chunk: 8192
 resume: false
-mask_start: 0             # mask losses (encoder.lambda_bg/lambda_agent) off before this step (not in the paper: from step 0
+mask_start: ${scale.pretrain.mask_start}  # mask losses (encoder.lambda_bg/lambda_agent) off before this step (not in the paper: from step 0
                           # they let the background slot take every ray before any object slot is informative)
 stop_at: null            # stop (with a checkpoint) after this step: time-boxed jobs, preemption tests
 amp: auto                 # auto (bf16 on CUDA and on AMX/AVX512-BF16 CPUs) | bf16 | none

@@ -21,5 +21,5 @@ encoder: ${scale.encoder.srt}
 decoder: ${scale.encoder.decoder}
 lambda_bg: ${scale.encoder.lambda_mask}
 lambda_agent: ${scale.encoder.lambda_mask}
-mask_loss: paper          # paper (Eq. 4, mean over rays) | balanced (Eq. 4, role and other rays averaged apart) | bce
+mask_loss: ${scale.encoder.mask_loss}  # paper (Eq. 4, mean over rays) | balanced (Eq. 4, role and other rays averaged apart) | bce
 render_chunk: 8192

@@ -1,6 +1,6 @@
 # scale=cpu: scale=small plus the pretraining recipe that found objects on 2 CPU cores (README, "Object discovery"):
-# 32x32 datasets, batch 32 x 256 rays, the mixture decoder and the table-plane ray code. Policies, RL and the
-# encoder's widths are scale=small's.
+# 32x32 datasets, batch 32 x 256 rays, the mixture decoder and the table-plane ray code, and for block-slot the
+# balanced mask loss from step 2000. Policies, RL and the encoder's widths are scale=small's.
 defaults:
   - small
   - _self_
@@ -10,7 +10,10 @@ dataset:
 encoder:
   ray_encoding: {plane_octaves: 6, plane_start: -1}
   decoder: {kind: mixture}
+  mask_loss: balanced  # Eq. 4's error averaged over role and other rays apart: the plain mean let the background take
+                       # every ray (README, "Object discovery")
 pretrain:
+  mask_start: 2000     # block-slot: mask losses join once the object slots have formed (measured on clevr3d: ~2000)
   batch_size: 32
   rays_per_scene: 256
   eval_every: 500

@@ -39,6 +39,7 @@ encoder:  # blockrl.encoders (conf/encoder/*.yaml): paper Table 4 (IsaacGym3D) o
   slot_iters: 3
   slot_mlp_hidden: 512
   lambda_mask: 0.5
+  mask_loss: paper     # Eq. 4 as written (mean over rays); scale=cpu: balanced
   ray_encoding: {origin_octaves: 8, origin_start: -2, dir_octaves: 8, dir_start: 0, plane_octaves: 0}
   srt: {conv_blocks: [[96, 192], [192, 384], [384, 768]], out_dim: 768, depth: 5, heads: 12, dim_head: 64, mlp_dim: 1536}
   decoder: {kind: slot_mixer, depth: 2, heads: 12, dim_head: 5, mlp_dim: 128, mix_dim: 64, render_hidden: 1536, render_layers: 4}
@@ -51,4 +52,5 @@ pretrain:  # blockrl-pretrain (conf/pretrain.yaml): Table 4
   warmup_steps: 2500
   eval_every: 10000
   eval_scenes: 200
+  mask_start: 0        # mask losses from this step on (scale=cpu: 2000)
   ckpt_every: 5000

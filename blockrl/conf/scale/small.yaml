@@ -40,6 +40,7 @@ encoder:  # blockrl.encoders (conf/encoder/*.yaml): SceneModel sizes
   slot_iters: 3
   slot_mlp_hidden: 256
   lambda_mask: 0.5
+  mask_loss: paper     # Eq. 4 as written (mean over rays); scale=cpu: balanced
   ray_encoding: {origin_octaves: 8, origin_start: -2, dir_octaves: 8, dir_start: 0, plane_octaves: 0}
   srt: {conv_blocks: [[32, 64], [64, 128], [128, 256]], out_dim: 256, depth: 3, heads: 4, dim_head: 64, mlp_dim: 512}
   # decoder kind: slot_mixer (OSRT, the paper) | mixture (per-slot renders composited by softmax alpha)
@@ -53,4 +54,5 @@ pretrain:  # blockrl-pretrain (conf/pretrain.yaml)
   warmup_steps: 500
   eval_every: 1000
   eval_scenes: 32
+  mask_start: 0        # mask losses from this step on (scale=cpu: 2000)
   ckpt_every: 500

@@ -39,6 +39,7 @@ encoder:  # blockrl.encoders (conf/encoder/*.yaml): SceneModel sizes
   slot_iters: 2
   slot_mlp_hidden: 64
   lambda_mask: 0.5
+  mask_loss: paper     # Eq. 4 as written (mean over rays); scale=cpu: balanced
   ray_encoding: {origin_octaves: 4, origin_start: -1, dir_octaves: 6, dir_start: 0, plane_octaves: 0}
   srt: {conv_blocks: [[16, 32], [32, 64]], out_dim: 64, depth: 1, heads: 2, dim_head: 32, mlp_dim: 128}
   decoder: {kind: slot_mixer, depth: 1, heads: 2, dim_head: 16, mlp_dim: 64, mix_dim: 32, render_hidden: 64, render_layers: 2}
@@ -51,4 +52,5 @@ pretrain:  # blockrl-pretrain (conf/pretrain.yaml)
   warmup_steps: 20
   eval_every: 100
   eval_scenes: 8
+  mask_start: 0        # mask losses from this step on (scale=cpu: 2000)
   ckpt_every: 100
