@@ -190,14 +190,22 @@ def test_memory_norm_reads_layer_normed_prototypes():
     assert small_model(memory_norm=True).slot_attention.update.memory.memory_norm is not None
 
 
-def test_mask_loss_bce_is_cross_entropy_of_role_weights(scenes):
+def mask_loss_case(scenes, mask_loss: str):
+    """A small model with lambda_bg 0.3 and lambda_agent 0.7: the model, its batch, its ``loss`` output, and its
+    render of the batch's target rays (what each mask-loss reference is computed from)."""
     torch.manual_seed(0)
-    m = small_model(lambda_bg=0.3, lambda_agent=0.7, mask_loss="bce")
+    m = small_model(lambda_bg=0.3, lambda_agent=0.7, mask_loss=mask_loss)
     b = scenes.batch(torch.tensor([0, 1]), 3, 64)
     out = m.loss(b)
     with torch.no_grad():
         slots = m.encode(b["input_pixels"], b["input_extrinsics"], b["input_intrinsics"])
         rgb, w = m.render(slots, b["target_origins"], b["target_dirs"])
+    return m, b, out, rgb, w
+
+
+def test_mask_loss_bce_is_cross_entropy_of_role_weights(scenes):
+    _, b, out, rgb, w = mask_loss_case(scenes, "bce")
+    with torch.no_grad():
         seg = b["target_seg"]
         xent = lambda p, y: -(y * p.log() + (1 - y) * (1 - p).log()).mean()  # noqa: E731
         bg, ag = xent(w[..., 0], (seg == 0).float()), xent(w[..., 1], (seg == 1).float())
@@ -211,13 +219,8 @@ def test_mask_loss_bce_is_cross_entropy_of_role_weights(scenes):
 def test_mask_loss_balanced_averages_each_class_separately(scenes):
     """balanced: Eq. 4's error averaged over the role's rays and over the other rays, then the two means
     averaged; equal to the paper's plain mean when the two classes are equally many."""
-    torch.manual_seed(0)
-    m = small_model(lambda_bg=0.3, lambda_agent=0.7, mask_loss="balanced")
-    b = scenes.batch(torch.tensor([0, 1]), 3, 64)
-    out = m.loss(b)
+    _, b, out, rgb, w = mask_loss_case(scenes, "balanced")
     with torch.no_grad():
-        slots = m.encode(b["input_pixels"], b["input_extrinsics"], b["input_intrinsics"])
-        rgb, w = m.render(slots, b["target_origins"], b["target_dirs"])
         t, seg = b["target_rgb"], b["target_seg"]
         for name, slot, sid in (("mask_bg", 0, 0), ("mask_agent", 1, 1)):
             gt = seg == sid
@@ -333,13 +336,8 @@ def test_decoder_kind_is_a_config_swap(scenes):
 
 
 def test_mask_losses_follow_eq4(scenes):
-    torch.manual_seed(0)
-    m = small_model(lambda_bg=0.3, lambda_agent=0.7)
-    b = scenes.batch(torch.tensor([0, 1]), 3, 64)
-    out = m.loss(b)
+    m, b, out, rgb, w = mask_loss_case(scenes, "paper")
     with torch.no_grad():
-        slots = m.encode(b["input_pixels"], b["input_extrinsics"], b["input_intrinsics"])
-        rgb, w = m.render(slots, b["target_origins"], b["target_dirs"])
         t, seg = b["target_rgb"], b["target_seg"]
         bg = ((w[..., :1] * rgb - (seg == 0).float()[..., None] * t) ** 2).sum(-1).mean()
         ag = ((w[..., 1:2] * rgb - (seg == 1).float()[..., None] * t) ** 2).sum(-1).mean()

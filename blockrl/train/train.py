@@ -443,10 +443,10 @@ class Trainer:
         if bad:
             raise ValueError(f"init_from={source}: its networks do not fit this run's (policy sizes or slot width "
                              f"differ); {len(bad)} tensors, e.g. " + "; ".join(bad[:3]))
-        self.loss.load_state_dict(ckpt["loss"])
         if (ckpt.get("normalizer") is not None) != (self.normalizer is not None):
             raise ValueError(f"init_from={source} was trained with rl.normalize_slots="
                              f"{str(ckpt.get('normalizer') is not None).lower()}; use the same setting")
+        self.loss.load_state_dict(ckpt["loss"])  # only once every check passed: a refused start changes nothing
         if self.normalizer is not None:
             self.normalizer.load_state_dict(ckpt["normalizer"])
         print(f"[blockrl-train] networks and normaliser from {path} (trained {ckpt['state']['frames']} frames)")
