@@ -112,6 +112,22 @@ def test_bt_action_encoder_options():
         assert not torch.allclose(net(s, g, -a), out)  # the action is used
 
 
+def test_bt_critic_option_builds_eit_critic_and_keeps_bt_actor():
+    """policy.critic=eit: EIT's critic beside the BT actor (what learned 1-object push, README); bt is the paper's."""
+    f = get_policy("bt", critic="eit", **SMALL)
+    actor, critic = f.make_actor(LAYOUT).module, f.make_critic(LAYOUT).module
+    assert type(actor).__name__ == "BTNet" and type(critic).__name__ == "EITNet"
+    assert critic.entity_proj.out_features == SMALL["embed_dim"]
+    assert type(get_policy("bt", **SMALL).make_critic(LAYOUT).module).__name__ == "BTNet"
+    s, g, a = slots(4), slots(4, seed=1), torch.rand(4, 3) * 2 - 1
+    out = critic(s, g, a)
+    assert out.shape == (4, 1)
+    torch.testing.assert_close(critic(permute_objects(s, (1, 2, 0)), permute_objects(g, (2, 0, 1)), a), out,
+                               rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match=r"policy.critic='mlp'.*\['bt', 'eit'\]"):
+        BTPolicy(critic="mlp")
+
+
 @pytest.mark.parametrize("name", ["eit", "bt"])
 @pytest.mark.parametrize("critic", [False, True])
 def test_permutation_invariance_joint(name, critic):

@@ -63,6 +63,9 @@ class EITPolicy(PolicyFactory):
     name = "eit"
 
 
+BT_CRITICS = ("bt", "eit")
+
+
 @dataclass
 class BTPolicy(PolicyFactory):
     """Block Transformer (paper Sec. 2.2); needs a block layout with position blocks known."""
@@ -74,11 +77,23 @@ class BTPolicy(PolicyFactory):
     self_layers: int = 1
     matcher: str = "auto"
     action_encoder: str = "linear"
+    critic: str = "bt"  # bt: the paper's BT critic; eit: EIT's critic on the same slots (the actor stays BT)
 
     net_cls = BTNet
     name = "bt"
 
+    def net_kwargs(self) -> dict:
+        return {k: v for k, v in super().net_kwargs().items() if k != "critic"}
+
+    def build_net(self, layout: SlotLayout, critic: bool) -> nn.Module:
+        if critic and self.critic == "eit":
+            return EITNet(layout, action_dim=self.action_dim, critic=True, embed_dim=self.embed_dim,
+                          num_heads=self.num_heads, mlp_hidden=self.mlp_hidden, head_layers=self.head_layers)
+        return super().build_net(layout, critic)
+
     def __post_init__(self) -> None:
+        if self.critic not in BT_CRITICS:
+            raise ValueError(f"policy.critic={self.critic!r} is not allowed; use one of {list(BT_CRITICS)}")
         if self.matcher not in MATCHERS:
             raise ValueError(f"policy.matcher={self.matcher!r} is not allowed; use one of {list(MATCHERS)}")
         if self.action_encoder not in ACTION_ENCODERS:

@@ -8,5 +8,6 @@ mlp_hidden: ${scale.policy.mlp_hidden}
 head_layers: ${scale.policy.head_layers}
 self_layers: 1          # self-attention layers over [objects, agent now/goal, action] (App. A.1: 1)
 action_encoder: linear  # critic's action token: linear (App. A.1) | mlp (EIT's action MLP)
+critic: bt              # the critic network: bt (the paper) | eit (EIT's critic beside the BT actor; see README)
 matcher: auto
 deactivate_vmap: true
