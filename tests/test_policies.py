@@ -113,7 +113,7 @@ def test_bt_action_encoder_options():
 
 
 def test_bt_critic_option_builds_eit_critic_and_keeps_bt_actor():
-    """policy.critic=eit: EIT's critic beside the BT actor (what learned 1-object push, README); bt is the paper's."""
+    """policy.critic=eit: EIT's critic beside the BT actor (an actor-or-critic ablation, README); bt is the paper's."""
     f = get_policy("bt", critic="eit", **SMALL)
     actor, critic = f.make_actor(LAYOUT).module, f.make_critic(LAYOUT).module
     assert type(actor).__name__ == "BTNet" and type(critic).__name__ == "EITNet"
