@@ -22,7 +22,7 @@ from pathlib import Path
 import blockrl  # noqa: F401  (MUJOCO_GL, import order)
 import torch
 
-from blockrl.policies.factory import POLICIES
+from blockrl.policies.factory import BT_CRITICS, POLICIES
 from blockrl.train.train import Trainer
 from blockrl.utils.io import load_checkpoint
 
@@ -46,13 +46,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", required=True, help="a blockrl-train run directory (checkpoint.pt and its replay)")
     ap.add_argument("--policy", default="bt", choices=sorted(POLICIES))
-    ap.add_argument("--critic", default=None, help="policy.critic for --policy bt (bt | eit)")
+    ap.add_argument("--critic", default=None, choices=BT_CRITICS, help="policy.critic for --policy bt")
     ap.add_argument("--updates", type=int, default=5000)
     ap.add_argument("--eval-every", type=int, default=1000)
     ap.add_argument("--eval-episodes", type=int, default=64)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
+    if args.updates < 1 or args.eval_every < 1:
+        ap.error("--updates and --eval-every must be >= 1")
     torch.set_num_threads(args.threads)
 
     run = Path(args.run)

@@ -86,9 +86,8 @@ class BTPolicy(PolicyFactory):
         return {k: v for k, v in super().net_kwargs().items() if k != "critic"}
 
     def build_net(self, layout: SlotLayout, critic: bool) -> nn.Module:
-        if critic and self.critic == "eit":
-            return EITNet(layout, action_dim=self.action_dim, critic=True, embed_dim=self.embed_dim,
-                          num_heads=self.num_heads, mlp_hidden=self.mlp_hidden, head_layers=self.head_layers)
+        if critic and self.critic == "eit":  # EIT's critic at this policy's sizes (EITPolicy's fields, read from here)
+            return EITPolicy(**{f.name: getattr(self, f.name) for f in fields(EITPolicy)}).build_net(layout, critic=True)
         return super().build_net(layout, critic)
 
     def __post_init__(self) -> None:
