@@ -128,6 +128,32 @@ def test_bt_critic_option_builds_eit_critic_and_keeps_bt_actor():
         BTPolicy(critic="mlp")
 
 
+@pytest.mark.parametrize("critic", [False, True])
+def test_bt_slot_tokens_all_gives_the_current_object_a_direct_path(critic):
+    """policy.slot_tokens=all: each current object slot and its matched goal slot also enter the self-attention, so
+    the output still reads the current object when Eq. 9's block path is cut; with the default ("agents") it does
+    not. Invariant to object permutations (joint and goal-only) either way."""
+    torch.manual_seed(0)
+    nets = {t: get_policy("bt", slot_tokens=t, **SMALL).build_net(LAYOUT, critic=critic) for t in ("agents", "all")}
+    assert nets["all"].type_embed.shape[0] == 6 and nets["agents"].type_embed.shape[0] == 4
+    s, g = slots(5), slots(5, seed=1)
+    args = (torch.rand(5, 3) * 2 - 1,) if critic else ()
+    s2 = s.clone()
+    s2[:, list(LAYOUT.objects)] += torch.randn(5, K, LAYOUT.slot_dim)
+    for t, net in nets.items():
+        with torch.no_grad():  # cut the current objects out of h_n: no query content in the block cross-attention
+            net.block_proj.weight.zero_()
+            net.block_proj.bias.zero_()
+        out = net(s, g, *args)
+        moved = not torch.allclose(net(s2, g, *args), out, atol=1e-5)
+        assert moved == (t == "all"), t
+        torch.testing.assert_close(net(permute_objects(s, (2, 0, 1)), permute_objects(g, (2, 0, 1)), *args), out,
+                                   rtol=1e-4, atol=1e-5)
+        torch.testing.assert_close(net(s, permute_objects(g, (1, 2, 0)), *args), out, rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match=r"policy.slot_tokens='objects'.*\['agents', 'all'\]"):
+        BTPolicy(slot_tokens="objects")
+
+
 @pytest.mark.parametrize("name", ["eit", "bt"])
 @pytest.mark.parametrize("critic", [False, True])
 def test_permutation_invariance_joint(name, critic):

@@ -15,7 +15,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from blockrl.encoders.layout import SlotLayout
-from blockrl.policies.bt import ACTION_ENCODERS, BTNet
+from blockrl.policies.bt import ACTION_ENCODERS, SLOT_TOKENS, BTNet
 from blockrl.policies.common import ACTION_KEY, GOAL_SLOTS_KEY, SLOTS_KEY, STATE_ACTION_VALUE_KEY
 from blockrl.policies.eit import EITNet
 from blockrl.policies.matching import MATCHERS
@@ -78,6 +78,7 @@ class BTPolicy(PolicyFactory):
     matcher: str = "auto"
     action_encoder: str = "linear"
     critic: str = "bt"  # bt: the paper's BT critic; eit: EIT's critic on the same slots (the actor stays BT)
+    slot_tokens: str = "agents"  # agents: h_n + agent slots in the self-attention; all: + current/goal object slots
 
     net_cls = BTNet
     name = "bt"
@@ -95,6 +96,8 @@ class BTPolicy(PolicyFactory):
             raise ValueError(f"policy.critic={self.critic!r} is not allowed; use one of {list(BT_CRITICS)}")
         if self.matcher not in MATCHERS:
             raise ValueError(f"policy.matcher={self.matcher!r} is not allowed; use one of {list(MATCHERS)}")
+        if self.slot_tokens not in SLOT_TOKENS:
+            raise ValueError(f"policy.slot_tokens={self.slot_tokens!r} is not allowed; use one of {list(SLOT_TOKENS)}")
         if self.action_encoder not in ACTION_ENCODERS:
             raise ValueError(f"policy.action_encoder={self.action_encoder!r} is not allowed; use one of "
                              f"{list(ACTION_ENCODERS)}")

@@ -9,5 +9,6 @@ head_layers: ${scale.policy.head_layers}
 self_layers: 1          # self-attention layers over [objects, agent now/goal, action] (App. A.1: 1)
 action_encoder: linear  # critic's action token: linear (App. A.1) | mlp (EIT's action MLP)
 critic: bt              # the critic network: bt (the paper) | eit (EIT's critic beside the BT actor; see README)
+slot_tokens: agents     # self-attention tokens beside h_n: agents (agent slots now/goal) | all (+ object slots now/goal; README)
 matcher: auto
 deactivate_vmap: true
