@@ -6,7 +6,7 @@ import torch
 from tensordict import TensorDict
 
 from blockrl.policies.normalizer import NormalizedActor, SlotNormalizer
-from blockrl.train.diagnostics import actor_critic_probe, moved_share
+from blockrl.train.diagnostics import actor_critic_probe, input_sensitivity, moved_share
 from blockrl.utils.io import resolve_device
 from test_train import _loss, make_cfg
 
@@ -90,6 +90,34 @@ def test_actor_critic_probe_scores_scripted_against_actor_actions():
     assert out["critic/q_actor"] == pytest.approx(q.mean().item(), abs=1e-6)
 
 
+def test_input_sensitivity_of_a_linear_actor_matches_its_weights():
+    """A hand-made actor with known weights: a_i = 2 obj0_pos + 0.5 goal_obj1_pos + 3 agent[5] for each of 3 dims."""
+    from tensordict.nn import TensorDictModule
+
+    from blockrl.encoders.layout import SlotLayout
+
+    layout = SlotLayout(num_slots=4, slot_dim=8, background=(0,), agent=(1,), objects=(2, 3), num_blocks=2,
+                        position_blocks=(1,))
+
+    class Linear(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.layout = layout
+
+        def forward(self, slots, goal_slots):
+            a = 2.0 * slots[..., 2, 4] + 0.5 * goal_slots[..., 3, 5] + 3.0 * slots[..., 1, 5] + 7.0 * slots[..., 2, 0]
+            return a.unsqueeze(-1).expand(*a.shape, 3)
+
+    actor = TensorDictModule(Linear(), in_keys=["slots", "goal_slots"], out_keys=["action"])
+    obs = TensorDict({"slots": torch.randn(6, 4, 8), "goal_slots": torch.randn(6, 4, 8)}, [6])
+    out = input_sensitivity(actor, obs)
+    # per object slot (2 of them), position block only (dims 4..7): slot 2's dim 0 is a static block and not counted
+    assert out["actor/sens_obj"] == pytest.approx(3 * 2.0 / 2)
+    assert out["actor/sens_obj_goal"] == pytest.approx(3 * 0.5 / 2)
+    assert out["actor/sens_agent"] == pytest.approx(3 * 3.0)
+    assert not obs["slots"].requires_grad  # the caller's tensors are left alone
+
+
 def test_train_csv_logs_the_instruments_and_a_normalised_run_resumes_exactly(tmp_path):
     from blockrl.train.eval import load_run
     from blockrl.train.train import Trainer
@@ -102,7 +130,8 @@ def test_train_csv_logs_the_instruments_and_a_normalised_run_resumes_exactly(tmp
     logger.close()
     header = (tmp_path / "a" / "train.csv").read_text().splitlines()[0].split(",")
     for col in ("explore/moved_share", "actor/mean_abs_action", "actor/saturated", "critic/td_error",
-                "critic/q_scripted", "critic/q_actor", "critic/q_gap"):
+                "critic/q_scripted", "critic/q_actor", "critic/q_gap", "actor/sens_obj", "actor/sens_obj_goal",
+                "actor/sens_agent"):
         assert col in header
     assert full.normalizer.count > 0
     part = Trainer(make_cfg(frames=24, normalize_slots=True), tmp_path / "b")

@@ -13,6 +13,11 @@ corner and never touches anything again. These numbers show which of the two is 
   learning run it rose towards 0. It stays negative once the actor has learned, because the learned actor
   pushes faster than the half-speed script.
 
+- ``actor/sens_obj``, ``actor/sens_obj_goal``, ``actor/sens_agent``: how much the deterministic actor's action
+  moves with its inputs, ``sum_i |d a_i / d x|`` over the (normalised) position blocks of the current object
+  slots, of the goal object slots, and over the whole current agent slot (mean per slot and state). A pusher has
+  to follow where the object is: BT runs that never learned had ``sens_obj`` 0.13 where a learned EIT run had 5.1.
+
 The critic's TD error (``critic/td_error``, mean |Q - target| over the iteration's updates) is logged by the
 trainer from ``TD3Loss.value_loss``.
 """
@@ -69,4 +74,32 @@ def actor_critic_probe(loss, data: TensorDictBase, action_scale: float, normaliz
         q = loss._detached_q(obs.clone(False).set(loss.tensor_keys.action, action.to(actor_action)))
         out[f"critic/q_{name}"] = q.mean().item()
     out["critic/q_gap"] = out["critic/q_scripted"] - out["critic/q_actor"]
+    with torch.enable_grad(), loss.actor_network_params.to_module(loss.actor_network):
+        out.update(input_sensitivity(loss.actor_network, obs))
     return out
+
+
+def input_sensitivity(actor, obs: TensorDictBase) -> dict:
+    """``actor/sens_*`` of the module docstring for a ``(slots, goal_slots) -> action`` TensorDictModule whose
+    network carries its ``SlotLayout`` (``.layout``, as every blockrl policy network does; ``{}`` for a network
+    without one); position blocks when the layout knows them, whole slots otherwise."""
+    layout = getattr(actor.module, "layout", None)
+    if layout is None:
+        return {}
+    s = obs.get("slots").detach().clone().requires_grad_(True)
+    g = obs.get("goal_slots").detach().clone().requires_grad_(True)
+    td = obs.select("slots", "goal_slots").clone(False).set("slots", s).set("goal_slots", g)
+    action = actor(td).get("action")
+    sens_s, sens_g = torch.zeros_like(s), torch.zeros_like(g)
+    for i in range(action.shape[-1]):
+        ds, dg = torch.autograd.grad(action[..., i].sum(), [s, g], retain_graph=i + 1 < action.shape[-1])
+        sens_s += ds.abs()
+        sens_g += dg.abs()
+    dims = list(range(layout.slot_dim))
+    if layout.num_blocks and layout.position_blocks:
+        db = layout.block_dim
+        dims = [b * db + j for b in layout.position_blocks for j in range(db)]
+    per_slot = lambda sens, idx, cols: sens[..., list(idx), :][..., cols].sum(-1).mean().item() if idx else float("nan")
+    return {"actor/sens_obj": per_slot(sens_s, layout.objects, dims),
+            "actor/sens_obj_goal": per_slot(sens_g, layout.objects, dims),
+            "actor/sens_agent": per_slot(sens_s, layout.agent, list(range(layout.slot_dim)))}
