@@ -10,6 +10,7 @@ steps/s through the image encoder; prints ONE JSON object.
 - ``plain_td3``: the same TD3 step written in plain PyTorch on MLPs of the MLP policy's sizes, timed in the same
   run; each policy's ``cpu_ratio_to_plain_td3`` is its update's CPU time over this yardstick's.
 - ``her_sample``: ``HERReplayBuffer.sample(batch)`` alone (ms per batch).
+- ``--policies`` entries may carry policy options after colons, e.g. ``bt:slot_tokens=all`` (``policy.slot_tokens=all``).
 - ``collection``: env steps/s of ``Collector`` over ``SerialEnv(n)`` of the rendering ``FrankaPushEnv`` (3 views)
   with the frozen image encoder (a randomly initialised block-slot SceneModel at ``--encoder-scale``) as the
   ``EncoderTransform``, the EIT actor with exploration noise as the policy; and the same env without encoder.
@@ -50,10 +51,11 @@ def update_rates(policy, args) -> dict:
 
     from blockrl.train.train import Trainer
 
+    name, *options = policy.split(":")
     cfg = OmegaConf.to_container(_compose([
-        "encoder=state", f"policy={policy}", f"env.num_objects={args.num_objects}", f"scale={args.scale}",
-        "out=/tmp/blockrl-rl-throughput", f"rl.batch_size={args.batch_size}", "rl.num_envs=4", "wandb=false"]),
-        resolve=True)
+        "encoder=state", f"policy={name}", f"env.num_objects={args.num_objects}", f"scale={args.scale}",
+        "out=/tmp/blockrl-rl-throughput", f"rl.batch_size={args.batch_size}", "rl.num_envs=4", "wandb=false",
+        *(f"policy.{o}" for o in options)]), resolve=True)
     tr = Trainer(cfg, "/tmp/blockrl-rl-throughput")
     while tr.buffer.num_episodes < 16:  # random-action episodes fill the buffer
         tr.buffer.extend(tr.env.rollout(tr.T, break_when_any_done=False))
