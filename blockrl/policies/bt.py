@@ -9,9 +9,9 @@
 3. Self-attention over ``[h_1..h_K, agent slot(s) now, agent slot(s) at goal, (action token)]`` with learned
    type embeddings, then attention pooling with a query token and an MLP to the action (tanh) or Q (Eq. 10).
    The critic, as the EIT critic, also pools with its processed action token as a second query.
-   ``slot_tokens="all"`` adds each current object slot and its matched goal slot as tokens of that stage (App.
-   A.1's "the slots extracted from current and goal observations" read as every foreground slot, not only the
-   agent's). Why it matters: ``h_n`` reaches the current object only through the cross-attention's residual, and
+   ``slot_tokens="all"`` (the default) adds each current object slot and its matched goal slot as tokens of that
+   stage (App. A.1's "the slots extracted from current and goal observations" read as every foreground slot, not
+   only the agent's; ``"agents"`` is the narrower reading). Why it matters: ``h_n`` reaches the current object only through the cross-attention's residual, and
    in BT runs on 1-object push that path died: the trained actor's ``h_n`` moved 100x less with the current
    object's position than with its goal's (fresh: about equal), so the actor could not find the object.
 
@@ -60,7 +60,7 @@ class BTNet(SlotNet):
         self_layers: int = 1,
         matcher: str = "auto",
         action_encoder: str = "linear",
-        slot_tokens: str = "agents",
+        slot_tokens: str = "all",
     ) -> None:
         check_block_layout(layout)
         super().__init__(layout, action_dim, critic)

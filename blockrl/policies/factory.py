@@ -78,7 +78,7 @@ class BTPolicy(PolicyFactory):
     matcher: str = "auto"
     action_encoder: str = "linear"
     critic: str = "bt"  # bt: the paper's BT critic; eit: EIT's critic on the same slots (the actor stays BT)
-    slot_tokens: str = "agents"  # agents: h_n + agent slots in the self-attention; all: + current/goal object slots
+    slot_tokens: str = "all"  # all: h_n + agent + current/goal object slots in the self-attention; agents: no object slots
 
     net_cls = BTNet
     name = "bt"
