@@ -29,7 +29,7 @@ rl:
   eval_envs: ${scale.rl.eval_envs}
   checkpoint_every: ${scale.rl.checkpoint_every}
   stop_success: null           # stop once an evaluation's success rate reaches this (null: never)
-  max_minutes: null            # wall-clock budget; stops with a checkpoint (null: none)
+  max_minutes: null            # wall-clock budget of the whole run, resumes included; stops with a checkpoint (null: none)
   # --- algorithm (paper Table 6 / ECRL) ---
   parallel: false              # ParallelEnv instead of SerialEnv (no gain on 2 CPU cores, NOTES.md)
   horizon: null                # null: ECRL 30/50/100 steps for 1/2/3 objects
