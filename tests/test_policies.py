@@ -131,8 +131,8 @@ def test_bt_critic_option_builds_eit_critic_and_keeps_bt_actor():
 @pytest.mark.parametrize("critic", [False, True])
 def test_bt_slot_tokens_all_gives_the_current_object_a_direct_path(critic):
     """policy.slot_tokens=all: each current object slot and its matched goal slot also enter the self-attention, so
-    the output still reads the current object when Eq. 9's block path is cut; with the default ("agents") it does
-    not. Invariant to object permutations (joint and goal-only) either way."""
+    the output still reads the current object when Eq. 9's block path is cut; with "agents" (the narrower reading) it
+    does not. Invariant to object permutations (joint and goal-only) either way."""
     torch.manual_seed(0)
     nets = {t: get_policy("bt", slot_tokens=t, **SMALL).build_net(LAYOUT, critic=critic) for t in ("agents", "all")}
     assert nets["all"].type_embed.shape[0] == 6 and nets["agents"].type_embed.shape[0] == 4
