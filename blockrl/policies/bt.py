@@ -12,8 +12,9 @@
    ``slot_tokens="all"`` (the default) adds each current object slot and its matched goal slot as tokens of that
    stage (App. A.1's "the slots extracted from current and goal observations" read as every foreground slot, not
    only the agent's; ``"agents"`` is the narrower reading). Why it matters: ``h_n`` reaches the current object
-   only through the cross-attention's residual, and in BT runs on 1-object push that path died: the trained actor's ``h_n`` moved 100x less with the current
-   object's position than with its goal's (fresh: about equal), so the actor could not find the object.
+   only through the cross-attention's residual, and in BT runs on 1-object push that path died: the trained
+   actor's ``h_n`` moved 100x less with the current object's position than with its goal's (fresh: about equal),
+   so the actor could not find the object.
 
 Background slots are not used. Invariant to permuting current object slots, and (through the matching) to
 permuting goal object slots independently, whenever the matching has a unique optimum.
