@@ -9,8 +9,8 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 
 from blockrl.encoders.state import StateEncoder
-from blockrl.train.train import ExplorationPolicy, TD3HERLoss, Trainer, horizon_for, linear_decay, per_objects
-from torchrl.objectives import ValueEstimators
+from blockrl.train.train import ExplorationPolicy, ForeachSoftUpdate, TD3HERLoss, Trainer, horizon_for, linear_decay, per_objects
+from torchrl.objectives import SoftUpdate, ValueEstimators
 
 torch.set_num_threads(1)
 
@@ -77,6 +77,33 @@ def test_actor_loss_adds_the_action_penalty():
     torch.testing.assert_close(val, (-qv + a.pow(2).mean(-1)).mean())
     val.backward()
     assert actor.module.lin.weight.grad is not None
+
+
+def test_foreach_soft_update_matches_torchrl_s_soft_update():
+    fast_loss, _ = _loss()
+    with torch.no_grad():
+        for p in fast_loss.actor_network_params.values(True, True):
+            p.normal_()
+        for p in fast_loss.qvalue_network_params.values(True, True):
+            p.normal_()
+    ref_loss = copy.deepcopy(fast_loss)
+    fast, ref = ForeachSoftUpdate(fast_loss, tau=0.05), SoftUpdate(ref_loss, tau=0.05)
+    with torch.no_grad():  # move the sources away from the targets that init_ copied
+        for loss in (fast_loss, ref_loss):
+            for p in loss.qvalue_network_params.values(True, True):
+                p.add_(1.0)
+    for _ in range(3):
+        fast.step()
+        ref.step()
+    for name in ("target_actor_network_params", "target_qvalue_network_params"):
+        got = getattr(fast_loss, name).flatten_keys()
+        want = getattr(ref_loss, name).flatten_keys()
+        assert set(got.keys()) == set(want.keys())
+        for key in want.keys():
+            torch.testing.assert_close(got[key], want[key], rtol=0, atol=0)
+    moved = fast_loss.target_qvalue_network_params.flatten_keys()
+    start = fast_loss.qvalue_network_params.flatten_keys()
+    assert any(not torch.equal(moved[k], start[k] - 1.0) for k in start.keys())  # the targets did move
 
 
 def test_target_values_are_clamped_to_the_return_range():

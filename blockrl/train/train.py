@@ -234,6 +234,27 @@ class TD3HERLoss(TD3Loss):
         return (err * keep).sum() / n_demo, keep.sum() / n_demo
 
 
+class ForeachSoftUpdate(SoftUpdate):
+    """``SoftUpdate`` with one ``torch._foreach_lerp_`` over every target tensor instead of one ``lerp_`` per
+    tensor through TensorDict lookups (13 ms -> well under 1 ms per step for the attention policies on a CPU).
+    The lists are rebuilt each step, so parameters replaced by ``load_state_dict`` are still followed."""
+
+    def step(self) -> None:
+        if not self.initialized:
+            raise RuntimeError(f"{type(self).__name__} must be initialised (init_()) before step()")
+        for name in self._target_names:
+            getattr(self.loss_module, name)
+        sources, targets = [], []
+        for key, param in self._sources.items(True, True):
+            key = key if isinstance(key, tuple) else (key,)
+            target = self._targets.get(("target_" + key[0], *key[1:]))
+            if target.requires_grad:
+                raise RuntimeError("the target parameter is part of a graph.")
+            sources.append(param.data)
+            targets.append(target.data)
+        torch._foreach_lerp_(targets, sources, 1 - self.eps)
+
+
 def make_adam(params, lr: float, fused: bool = True) -> torch.optim.Adam:
     """Adam over a TD3Loss parameter TensorDict; ``fused`` (one kernel for all tensors, CPU and CUDA) is the
     cheaper step for the many small tensors of these networks."""
@@ -323,7 +344,7 @@ class Trainer:
         )
         self.loss.make_value_estimator(ValueEstimators.TD0, gamma=float(rl["gamma"]))
         self.loss.to(self.device)
-        self.target_updater = SoftUpdate(self.loss, tau=float(rl["tau"]))
+        self.target_updater = ForeachSoftUpdate(self.loss, tau=float(rl["tau"]))
         self.target_every = str(rl.get("target_update", "step"))
         if self.target_every not in TARGET_UPDATES:
             raise ValueError(f"rl.target_update={self.target_every!r}; allowed values are {list(TARGET_UPDATES)}")
