@@ -204,6 +204,16 @@ def test_resume_is_exact(full_run, tmp_path):
     assert (full.buffer.sample(8) == resumed.buffer.sample(8)).all()
 
 
+def test_resume_with_another_learning_rate_uses_it(full_run, tmp_path):
+    """The optimisers' saved state holds the run's old rl.lr; resuming with a new one must not keep the old."""
+    _, _, out = full_run
+    resumed = Trainer(make_cfg(frames=60, lr=1e-4), out)
+    assert resumed.load()
+    lrs = [g["lr"] for o in (resumed.actor_optim, resumed.critic_optim) for g in o.param_groups]
+    assert lrs and all(lr == 1e-4 for lr in lrs)
+    assert resumed.critic_optim.state  # the Adam moments were still restored
+
+
 def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
     tr = Trainer(make_cfg(frames=24), tmp_path)
     tr.run(progress=False)

@@ -423,6 +423,9 @@ class Trainer:
         self.loss.load_state_dict(ckpt["loss"])
         self.actor_optim.load_state_dict(ckpt["actor_optim"])
         self.critic_optim.load_state_dict(ckpt["critic_optim"])
+        for optim in (self.actor_optim, self.critic_optim):  # the optimiser state carries the old rl.lr: a resume
+            for group in optim.param_groups:                 # with another rl.lr must get the one it asked for
+                group["lr"] = float(self.rl["lr"])
         self.state.update(ckpt["state"])
         trained_with = ckpt.get("normalizer") is not None
         if trained_with != (self.normalizer is not None):
