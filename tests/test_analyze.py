@@ -168,6 +168,7 @@ def test_oracle_analysis_exact_numbers_and_checkpoint(tmp_path, spheres):
     assert m["fg_ari"] == pytest.approx(1.0) and m["multi_view"]["fg_ari_objects"] == pytest.approx(1.0)
     assert m["multi_view"]["mean_match_iou"] == pytest.approx(1.0) and m["multi_view"]["match_overlap_frac"] == 1.0
     assert m["table7"]["single_view"]["fg_ari"] == pytest.approx(1.0)
+    assert m["fg_ari_objects"] == m["multi_view"]["fg_ari_objects"] == m["table7"]["multi_view"]["fg_ari_objects"]
     assert m["D"] > 0.75 and m["C"] > 0.75 and m["I"] > 0.6
     assert m["position_blocks"] == [3, 4] and not m["position_blocks_fallback"]
     imp = np.array(m["multi_view"]["dci"]["importance"])  # blocks x factors (shape, size, color, x, y)

@@ -331,8 +331,9 @@ def run_analysis(cfg: DictConfig, model=None) -> dict:
             s.update(D=dci.disentanglement, C=dci.completeness, I=dci.informativeness, dci=dci.to_dict())
         metrics[name] = s
     multi = results["multi_view"]
-    metrics.update({k: metrics["multi_view"][k] for k in ("psnr", "fg_ari", "D", "C", "I")})
-    metrics["table7"] = {n: {k: metrics[n][k] for k in ("psnr", "fg_ari", "D", "C", "I")} for n in settings}
+    table_keys = ("psnr", "fg_ari", "fg_ari_objects", "D", "C", "I")  # Table 1's columns, object-only FG-ARI too
+    metrics.update({k: metrics["multi_view"][k] for k in table_keys})
+    metrics["table7"] = {n: {k: metrics[n][k] for k in table_keys} for n in settings}
     files = []
     h, w = probe.height, probe.width
     # pictures -----------------------------------------------------------------------------------------------
@@ -410,7 +411,7 @@ def main(cfg: DictConfig) -> None:
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
     m = run_analysis(cfg)
-    print(f"[blockrl-analyze] PSNR {m['psnr']:.2f}  FG-ARI {m['fg_ari']:.3f}  D {m['D']}  C {m['C']}  I {m['I']}  "
+    print(f"[blockrl-analyze] PSNR {m['psnr']:.2f}  FG-ARI {m['fg_ari']:.3f}  object FG-ARI {m['fg_ari_objects']:.3f}  D {m['D']}  C {m['C']}  I {m['I']}  "
           f"position blocks {m.get('position_blocks')} -> {cfg.out}/metrics.json")
 
 
