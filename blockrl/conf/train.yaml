@@ -34,7 +34,7 @@ rl:
   parallel: false              # ParallelEnv instead of SerialEnv (no gain on 2 CPU cores, NOTES.md)
   horizon: null                # null: ECRL 30/50/100 steps for 1/2/3 objects
   eval_horizon: null           # null: the training horizon
-  lr: 5.0e-4
+  lr: 5.0e-4                   # resume=true applies a changed value; 1e-4 after BT first reached 0.9 held it there (README)
   fused_adam: true             # torch's fused Adam kernel (faster for many small tensors; false: foreach)
   gamma: 0.98
   tau: 0.05
