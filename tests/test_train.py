@@ -9,7 +9,8 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 
 from blockrl.encoders.state import StateEncoder
-from blockrl.train.train import ExplorationPolicy, ForeachSoftUpdate, TD3HERLoss, Trainer, horizon_for, linear_decay, per_objects
+from blockrl.train.train import (ExplorationPolicy, ForeachSoftUpdate, TD3HERLoss, Trainer, horizon_for, linear_decay,
+                                 per_objects)
 from torchrl.objectives import SoftUpdate, ValueEstimators
 
 torch.set_num_threads(1)

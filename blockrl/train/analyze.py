@@ -411,7 +411,8 @@ def main(cfg: DictConfig) -> None:
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
     m = run_analysis(cfg)
-    print(f"[blockrl-analyze] PSNR {m['psnr']:.2f}  FG-ARI {m['fg_ari']:.3f}  object FG-ARI {m['fg_ari_objects']:.3f}  D {m['D']}  C {m['C']}  I {m['I']}  "
+    print(f"[blockrl-analyze] PSNR {m['psnr']:.2f}  FG-ARI {m['fg_ari']:.3f}  object FG-ARI {m['fg_ari_objects']:.3f}  "
+          f"D {m['D']}  C {m['C']}  I {m['I']}  "
           f"position blocks {m.get('position_blocks')} -> {cfg.out}/metrics.json")
 
 

@@ -236,13 +236,13 @@ class TD3HERLoss(TD3Loss):
 
 class ForeachSoftUpdate(SoftUpdate):
     """``SoftUpdate`` with one ``torch._foreach_lerp_`` over every target tensor instead of one ``lerp_`` per
-    tensor through TensorDict lookups (13 ms -> well under 1 ms per step for the attention policies on a CPU).
-    The lists are rebuilt each step, so parameters replaced by ``load_state_dict`` are still followed."""
+    tensor through TensorDict lookups (BT at scale=small on one CPU thread: 3.8 -> 1.5 ms per step). The lists are
+    rebuilt each step, so parameters replaced by ``load_state_dict`` are still followed."""
 
     def step(self) -> None:
         if not self.initialized:
             raise RuntimeError(f"{type(self).__name__} must be initialised (init_()) before step()")
-        for name in self._target_names:
+        for name in self._target_names:  # the same attribute access SoftUpdate.step makes before updating
             getattr(self.loss_module, name)
         sources, targets = [], []
         for key, param in self._sources.items(True, True):
