@@ -27,7 +27,7 @@ POLICY = {"_target_": "blockrl.policies.EITPolicy", "embed_dim": 16, "num_heads"
 
 
 def make_cfg(frames=48, **rl):
-    return {"seed": 0, "frames": frames, "rl": {**copy.deepcopy(RL), **rl},
+    return {"seed": 0, "threads": 1, "frames": frames, "rl": {**copy.deepcopy(RL), **rl},
             "env": {"_target_": "test_transform.FakePushEnv", "num_objects": 1},
             "encoder": {"_target_": "blockrl.encoders.state.StateEncoder", "num_objects": 1},
             "policy": dict(POLICY)}
@@ -192,7 +192,10 @@ def test_init_from_starts_a_two_object_run_from_a_one_object_run(full_run, tmp_p
 
 
 def test_resume_is_exact(full_run, tmp_path):
+    """Also after other Trainers were dropped: their envs' close (at garbage collection) raises torch's thread
+    count, which changes float reductions; a run uses its configured ``threads``."""
     full = full_run[0]
+    torch.set_num_threads(2)
     part = Trainer(make_cfg(frames=24), tmp_path / "part")
     part.run(progress=False)
     resumed = Trainer(make_cfg(frames=48), tmp_path / "part")
@@ -213,6 +216,44 @@ def test_resume_with_another_learning_rate_uses_it(full_run, tmp_path):
     lrs = [g["lr"] for o in (resumed.actor_optim, resumed.critic_optim) for g in o.param_groups]
     assert lrs and all(lr == 1e-4 for lr in lrs)
     assert resumed.critic_optim.state  # the Adam moments were still restored
+
+
+def _lrs(tr):
+    return [g["lr"] for o in (tr.actor_optim, tr.critic_optim) for g in o.param_groups]
+
+
+def test_lr_drop_lowers_the_rate_at_the_first_evaluation_that_reaches_it_and_a_resume_keeps_it(tmp_path):
+    drop = {"at_success": 0.0, "lr": 2e-5}  # every evaluation reaches 0.0: the first one (frame 24) drops
+    tr = Trainer(make_cfg(frames=48, lr_drop=drop), tmp_path)
+    assert _lrs(tr) == [5e-4, 5e-4]
+    tr.run(progress=False)
+    assert tr.state["lr_dropped_at"] == 24 and _lrs(tr) == [2e-5, 2e-5]
+    resumed = Trainer(make_cfg(frames=72, lr_drop=drop), tmp_path)
+    assert resumed.load() and resumed.state["lr_dropped_at"] == 24 and _lrs(resumed) == [2e-5, 2e-5]
+
+
+def test_lr_drop_off_or_not_reached_keeps_rl_lr(tmp_path):
+    tr = Trainer(make_cfg(frames=48, lr_drop={"at_success": 1.0, "lr": 2e-5}), tmp_path)
+    tr._maybe_drop_lr(0.99)
+    assert tr.state["lr_dropped_at"] is None and _lrs(tr) == [5e-4, 5e-4]
+    tr._maybe_drop_lr(1.0)
+    assert tr.state["lr_dropped_at"] == 0 and _lrs(tr) == [2e-5, 2e-5]
+    off = Trainer(make_cfg(frames=48, lr_drop={"at_success": None, "lr": 2e-5}), tmp_path / "off")
+    off._maybe_drop_lr(1.0)
+    assert off.state["lr_dropped_at"] is None and _lrs(off) == [5e-4, 5e-4]
+
+
+def test_resuming_with_lr_drop_a_run_that_already_reached_it_drops_at_once(full_run, tmp_path):
+    tr, _, out = full_run
+    assert tr.state["best_success"] >= 0.0 and tr.state["lr_dropped_at"] is None
+    resumed = Trainer(make_cfg(frames=60, lr_drop={"at_success": 0.0, "lr": 3e-5}), out)
+    assert resumed.load() and resumed.state["lr_dropped_at"] == 48 and _lrs(resumed) == [3e-5, 3e-5]
+
+
+@pytest.mark.parametrize("drop, match", [({"at_success": 1.5}, "at_success"), ({"at_success": 0.9, "lr": 0.0}, "lr_drop.lr")])
+def test_bad_lr_drop_is_a_clear_error(tmp_path, drop, match):
+    with pytest.raises(ValueError, match=match):
+        Trainer(make_cfg(lr_drop=drop), tmp_path)
 
 
 def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):

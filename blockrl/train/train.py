@@ -380,7 +380,14 @@ class Trainer:
                       int(dec.get("start_epochs") if dec.get("start_epochs") is not None else 10 * k) * epoch,
                       int(dec.get("end_epochs") if dec.get("end_epochs") is not None else 10 * (k + 1)) * epoch)
         self.state = {"frames": 0, "episodes": 0, "updates": 0, "iteration": 0, "best_success": -1.0,
-                      "last_eval": None, "elapsed_s": 0.0}
+                      "last_eval": None, "elapsed_s": 0.0, "lr_dropped_at": None}
+        drop = rl.get("lr_drop") or {}
+        self.lr_drop_at = None if drop.get("at_success") is None else float(drop["at_success"])
+        self.lr_drop_to = float(drop.get("lr", 1e-4))
+        if self.lr_drop_at is not None and not 0.0 <= self.lr_drop_at <= 1.0:
+            raise ValueError(f"rl.lr_drop.at_success={self.lr_drop_at} is a success rate: give one in [0, 1] or null")
+        if not self.lr_drop_to > 0.0:
+            raise ValueError(f"rl.lr_drop.lr={self.lr_drop_to} must be a positive learning rate")
         self.logger = logger
 
     # -------------------------------------------------------------- checkpoints
@@ -423,10 +430,10 @@ class Trainer:
         self.loss.load_state_dict(ckpt["loss"])
         self.actor_optim.load_state_dict(ckpt["actor_optim"])
         self.critic_optim.load_state_dict(ckpt["critic_optim"])
-        for optim in (self.actor_optim, self.critic_optim):  # the optimiser state carries the old rl.lr: a resume
-            for group in optim.param_groups:                 # with another rl.lr must get the one it asked for
-                group["lr"] = float(self.rl["lr"])
         self.state.update(ckpt["state"])
+        # the optimiser state carries the old rl.lr: a resume with another rl.lr must get the one it asked for
+        self._set_lr(self.current_lr())
+        self._maybe_drop_lr(float(self.state["best_success"]))  # a run resumed with rl.lr_drop that already got there
         trained_with = ckpt.get("normalizer") is not None
         if trained_with != (self.normalizer is not None):
             raise ValueError(f"{path} was trained with rl.normalize_slots={str(trained_with).lower()}; resume with "
@@ -440,6 +447,27 @@ class Trainer:
             self.demo_buffer.load_state_dict(replay["demo_buffer"])
         torch.set_rng_state(ckpt["rng"]["torch"])
         return True
+
+    def current_lr(self) -> float:
+        """``rl.lr``, or ``rl.lr_drop.lr`` once an evaluation has reached ``rl.lr_drop.at_success``."""
+        dropped = self.lr_drop_at is not None and self.state.get("lr_dropped_at") is not None
+        return self.lr_drop_to if dropped else float(self.rl["lr"])
+
+    def _set_lr(self, lr: float) -> None:
+        for optim in (self.actor_optim, self.critic_optim):
+            for group in optim.param_groups:
+                group["lr"] = lr
+
+    def _maybe_drop_lr(self, success: float) -> None:
+        """``rl.lr_drop``: the first evaluation at or above ``at_success`` lowers the learning rate for good.
+        Near the top the policy moves between good and less good solutions at 5e-4 (README); a smaller step
+        keeps what it found. Once only, and the frame is checkpointed, so a resume keeps the lower rate."""
+        if self.lr_drop_at is None or self.state.get("lr_dropped_at") is not None or success < self.lr_drop_at:
+            return
+        self.state["lr_dropped_at"] = int(self.state["frames"])
+        self._set_lr(self.lr_drop_to)
+        print(f"[blockrl-train] eval success {success:.3f} >= rl.lr_drop.at_success={self.lr_drop_at}: "
+              f"lr {float(self.rl['lr']):g} -> {self.lr_drop_to:g} from frame {self.state['frames']}")
 
     def warm_start(self, source) -> None:
         """Start from another ``blockrl-train`` run's networks (actor, critics, their targets) and slot
@@ -588,7 +616,9 @@ class Trainer:
                    disable=not progress, dynamic_ncols=True)
         eval_every, ckpt_every = int(self.rl["eval_every"]), int(self.rl["checkpoint_every"])
         t_start = time.time() - float(self.state["elapsed_s"])
-        threads = torch.get_num_threads()
+        # the configured count, not whatever an earlier env's close left (TorchRL raises it when one closes)
+        threads = int(self.cfg.get("threads") or torch.get_num_threads())
+        torch.set_num_threads(threads)
         try:
             self._schedule()
             for data in collector:
@@ -626,6 +656,7 @@ class Trainer:
                                     for k in logs[-1]})
                         row["updates_per_s"] = n_updates / max(time.time() - t1, 1e-9)
                 row["updates"] = self.state["updates"]
+                row["lr"] = self.actor_optim.param_groups[0]["lr"]
                 if n_updates:
                     row.update(actor_critic_probe(self.loss, data, self.action_scale, self.normalizer))
                 self._schedule()
@@ -636,6 +667,7 @@ class Trainer:
                     torch.set_num_threads(threads)
                     self.state["last_eval"] = {"frames": f, **ev}
                     self.state["best_success"] = max(self.state["best_success"], ev["success_rate"])
+                    self._maybe_drop_lr(ev["success_rate"])
                     row.update({f"eval/{k}": v for k, v in ev.items()})
                     bar.set_postfix(success=f"{ev['success_rate']:.2f}")
                 self.state["elapsed_s"] = time.time() - t_start
