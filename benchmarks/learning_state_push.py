@@ -11,6 +11,10 @@ default 0.9 for 1 object and 0.7 for 2 or more), or at ``--minutes`` (``rl.max_m
 per task: the evaluation success rate (deterministic actor, ``rl.eval_episodes`` goals on the ID/train split)
 at every evaluation and at each multiple of 10k env steps (the last evaluation at or before it), and the env
 steps and minutes at which the target was first reached (``null`` if not reached).
+
+``--hold-frames N``: a run that reaches the target trains on for N more env steps (a ``resume=true`` of it
+without the stop), and the JSON adds the evaluations after the first hit (``after_target``: their count, min and
+mean), which is what "reaches the target and stays there" is measured by.
 """
 from __future__ import annotations
 
@@ -50,7 +54,26 @@ def summarize(evals: list[dict], target: float) -> dict:
             "final_success": evals[-1]["success_rate"] if evals else None,
             "best_success": max((e["success_rate"] for e in evals), default=None),
             "frames_to_target": hit["frames"] if hit else None,
-            "minutes_to_target": hit["minutes"] if hit else None}
+            "minutes_to_target": hit["minutes"] if hit else None,
+            "after_target": after_target(evals, hit)}
+
+
+def after_target(evals: list[dict], hit: dict | None) -> dict | None:
+    """The evaluations after the first one at the target: does the policy stay there?"""
+    if hit is None:
+        return None
+    later = [e["success_rate"] for e in evals if e["frames"] > hit["frames"]]
+    return {"evals": len(later), "min_success": min(later, default=None),
+            "mean_success": round(sum(later) / len(later), 4) if later else None}
+
+
+def hold_command(run: Path, command: list[str], hold_frames: int) -> list[str] | None:
+    """The resume that trains a run ``hold_frames`` past the evaluation that stopped it at the target."""
+    metrics = json.loads((run / "metrics.json").read_text()) if (run / "metrics.json").exists() else {}
+    if hold_frames <= 0 or not str(metrics.get("status", "")).startswith("reached"):
+        return None
+    keep = [c for c in command if not c.startswith(("rl.stop_success=", "frames=", "resume="))]
+    return [*keep, f"frames={int(metrics['frames']) + hold_frames}", "rl.stop_success=null", "resume=true"]
 
 
 def parse_tasks(spec: str) -> list[tuple[str, int]]:
@@ -74,6 +97,8 @@ def main() -> None:
     ap.add_argument("--minutes", type=float, default=80.0)
     ap.add_argument("--target", type=float, default=None, help="success to reach (default 0.9 for 1 object, 0.7 "
                                                                  "for more)")
+    ap.add_argument("--hold-frames", type=int, default=0,
+                    help="after a run reaches the target, train it on for this many env steps (0: stop there)")
     ap.add_argument("--scale", default="small")
     ap.add_argument("--resume", action="store_true", help="continue the runs already in --out")
     ap.add_argument("--summarize", action="store_true",
@@ -93,18 +118,22 @@ def main() -> None:
             f"rl.max_minutes={args.minutes}", "wandb=false", "progress=false", "threads=1",
             f"resume={str(args.resume).lower()}", *args.overrides]
     t0 = time.time()
-    codes, running, pending = {}, {}, [] if args.summarize else list(tasks)
+    codes, running, pending = {}, {}, [] if args.summarize else [(task, commands[task], "w") for task in tasks]
     while pending or running:
         while pending and len(running) < max(1, args.jobs):
-            task = pending.pop(0)
-            log = open(out / f"{task[0]}-k{task[1]}.log", "w")
-            running[task] = (subprocess.Popen(commands[task], stdout=log, stderr=subprocess.STDOUT), log)
+            task, command, mode = pending.pop(0)
+            log = open(out / f"{task[0]}-k{task[1]}.log", mode)
+            running[task] = (subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT), log)
         time.sleep(2)
         for task, (proc, log) in list(running.items()):
             if proc.poll() is not None:
                 codes[task] = proc.returncode
                 log.close()
                 del running[task]
+                hold = hold_command(out / f"{task[0]}-k{task[1]}", commands[task], args.hold_frames)
+                if proc.returncode == 0 and hold is not None:
+                    commands[task] = hold  # reported as the command that continues the run
+                    pending.append((task, hold, "a"))
     result = {"benchmark": "learning_state_push", "scale": args.scale, "overrides": args.overrides,
               "wall_minutes": None if args.summarize else round((time.time() - t0) / 60, 2)}
     for pol, k in tasks:
