@@ -34,10 +34,11 @@ rl:
   parallel: false              # ParallelEnv instead of SerialEnv (no gain on 2 CPU cores, NOTES.md)
   horizon: null                # null: ECRL 30/50/100 steps for 1/2/3 objects
   eval_horizon: null           # null: the training horizon
-  lr: 5.0e-4                   # resume=true applies a changed value; 1e-4 after BT first reached 0.9 held it there (README)
+  lr: 5.0e-4                   # resume=true applies a changed value (and rl.lr_drop's, once it has dropped)
   lr_drop:                     # not in the paper: a late learning-rate drop that keeps what the climb found (README)
-    at_success: null           # the first evaluation at or above this success rate lowers lr to lr_drop.lr for good
-                               # (null: never); resuming a run whose best evaluation already reached it drops at once
+    at_success: ${scale.rl.lr_drop_at_success}  # the first evaluation at or above this success rate lowers lr to
+                               # lr_drop.lr for good (null: never; scale=small: 0.9); resuming a run whose best
+                               # evaluation already reached it drops at once
     lr: 1.0e-4
   fused_adam: true             # torch's fused Adam kernel (faster for many small tensors; false: foreach)
   gamma: 0.98

@@ -31,6 +31,7 @@ rl:  # blockrl-train / blockrl-eval: paper Table 6 + ECRL (16 envs = 16 episodes
   her_ratio: 0.3         # Table 6 (ECRL's code relabels 0.8; scale=small follows the code)
   normalize_slots: true  # ECRL's code (the paper runs ECRL's TD3 + HER; Table 6 does not mention it)
   moved_fraction: 0.0    # not in the paper: uniform replay sampling
+  lr_drop_at_success: null  # Table 6: one constant learning rate
 encoder:  # blockrl.encoders (conf/encoder/*.yaml): paper Table 4 (IsaacGym3D) on OSRT's encoder
   num_slots: 5           # bg + agent + 3 objects (Table 4 lists 4; clevr3d: num_slots=4 num_agent_slots=0)
   slot_dim: 64

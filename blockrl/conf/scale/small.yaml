@@ -16,7 +16,7 @@ analyze:  # blockrl-analyze (conf/analyze.yaml)
   kmeans_k: 10
 rl:  # blockrl-train / blockrl-eval (conf/train.yaml, conf/eval.yaml): sizes; algorithm constants live in train.yaml
   num_envs: 8
-  frames: [100000, 600000, 1200000]
+  frames: [200000, 600000, 1200000]   # 1 object: MLP/EIT/BT first reached 0.9 at 100k/130k/165k (README)
   batch_size: 256
   buffer_size: 100000
   warmup_episodes: 16
@@ -32,6 +32,7 @@ rl:  # blockrl-train / blockrl-eval (conf/train.yaml, conf/eval.yaml): sizes; al
   her_ratio: 0.8         # ECRL's code (n_sampled_goal=4); the paper's Table 6 says 0.3
   normalize_slots: true  # ECRL's code normalises entity features (running mean/std, clip 5); the paper is silent
   moved_fraction: 0.5    # not in the paper nor ECRL: half of every batch from episodes that moved an object
+  lr_drop_at_success: 0.9  # not in the paper nor ECRL (constant lr): 5e-4 -> 1e-4 once an eval reaches 0.9
 encoder:  # blockrl.encoders (conf/encoder/*.yaml): SceneModel sizes
   num_slots: 5
   slot_dim: 64

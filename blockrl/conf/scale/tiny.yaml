@@ -31,6 +31,7 @@ rl:  # blockrl-train / blockrl-eval (conf/train.yaml, conf/eval.yaml): sizes; al
   her_ratio: 0.8
   normalize_slots: true
   moved_fraction: 0.5
+  lr_drop_at_success: null
 encoder:  # blockrl.encoders (conf/encoder/*.yaml): SceneModel sizes
   num_slots: 5
   slot_dim: 32
