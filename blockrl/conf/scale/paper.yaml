@@ -5,6 +5,7 @@ policy:  # blockrl.policies (conf/policy/*.yaml): ECRL / paper sizes
   num_heads: 8
   mlp_hidden: 256
   head_layers: 3
+  flat_mlp_hidden: 256  # policy=mlp's width (ECRL's MLP baseline: 256)
 dataset:  # blockrl.data (conf/dataset/*.yaml): the paper's App. A.2 sizes
   image_size: 128
   chunk_size: 256

@@ -5,6 +5,7 @@ policy:  # blockrl.policies (conf/policy/*.yaml)
   num_heads: 4
   mlp_hidden: 128
   head_layers: 3
+  flat_mlp_hidden: 256  # policy=mlp's width; 128 plateaued near 0.86 success on 1-object push (README)
 dataset:  # blockrl.data (conf/dataset/*.yaml): scenes per part, image size, views per scene
   image_size: 64
   chunk_size: 64

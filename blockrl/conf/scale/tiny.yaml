@@ -5,6 +5,7 @@ policy:  # blockrl.policies (conf/policy/*.yaml)
   num_heads: 4
   mlp_hidden: 64
   head_layers: 2
+  flat_mlp_hidden: 64  # policy=mlp's width
 dataset:  # blockrl.data (conf/dataset/*.yaml): scenes per part, image size, views per scene
   image_size: 64
   chunk_size: 16
