@@ -250,7 +250,8 @@ def test_resuming_with_lr_drop_a_run_that_already_reached_it_drops_at_once(full_
     assert resumed.load() and resumed.state["lr_dropped_at"] == 48 and _lrs(resumed) == [3e-5, 3e-5]
 
 
-@pytest.mark.parametrize("drop, match", [({"at_success": 1.5}, "at_success"), ({"at_success": 0.9, "lr": 0.0}, "lr_drop.lr")])
+@pytest.mark.parametrize("drop, match", [({"at_success": 1.5}, "at_success"),
+                                         ({"at_success": 0.9, "lr": 0.0}, "lr_drop.lr")])
 def test_bad_lr_drop_is_a_clear_error(tmp_path, drop, match):
     with pytest.raises(ValueError, match=match):
         Trainer(make_cfg(lr_drop=drop), tmp_path)
@@ -412,8 +413,8 @@ def test_default_mlp_learns_one_object_push(tmp_path):
     """The real push task with the scale=small defaults (encoder=state policy=mlp, 1 object): within 50,000 frames
     the deterministic actor pushes the object towards its goal. Measured with seed 0 on a 2-core machine: eval
     success 0.78 and final object distance 0.046 m at 50k frames with the MLP width 256 (0.52 and 0.053 m at the
-    former 128; 0.031 and 0.20 m before learning; about 13 minutes on one core). The bound leaves room for other CPUs' floating point and seeds; a run that does not
-    learn stays at 0.031 and 0.2 m."""
+    former 128; 0.031 and 0.20 m before learning; about 13 minutes on one core). The bound leaves room for other
+    CPUs' floating point and seeds; a run that does not learn stays at 0.031 and 0.2 m."""
     from hydra import compose, initialize_config_dir
 
     import blockrl.train.train as train_mod

@@ -17,7 +17,7 @@ analyze:  # blockrl-analyze (conf/analyze.yaml)
   kmeans_k: 10
 rl:  # blockrl-train / blockrl-eval (conf/train.yaml, conf/eval.yaml): sizes; algorithm constants live in train.yaml
   num_envs: 8
-  frames: [200000, 600000, 1200000]   # 1 object: MLP/EIT/BT first reached 0.9 at 100k/130k/165k (README)
+  frames: [200000, 600000, 1200000]   # 1 object: MLP/EIT/BT first reached 0.9 at 70k-140k/130k/165k (README)
   batch_size: 256
   buffer_size: 100000
   warmup_episodes: 16
