@@ -10,6 +10,10 @@ steps/s through the image encoder; prints ONE JSON object.
 - ``plain_td3``: the same TD3 step written in plain PyTorch on MLPs of the MLP policy's sizes, timed in the same
   run; each policy's ``cpu_ratio_to_plain_td3`` is its update's CPU time over this yardstick's.
 - ``her_sample``: ``HERReplayBuffer.sample(batch)`` alone (ms per batch).
+- ``gflop_per_update`` (``torch.utils.flop_counter``: matmuls and attention, forward and backward, averaged over a
+  critic-only and a critic + actor step) and ``fp32_matmul``: this CPU's float32 rate on a matmul of the attention
+  policies' shape (``[batch * 3 tokens, embed] x [embed, mlp_hidden]``); their quotient ``arithmetic_floor_ms`` is
+  what an update would cost if it did nothing but its arithmetic at that rate (no kernel or framework overhead).
 - ``--policies`` entries may carry policy options after colons, e.g. ``bt:slot_tokens=all`` (``policy.slot_tokens=all``).
 - ``collection``: env steps/s of ``Collector`` over ``SerialEnv(n)`` of the rendering ``FrankaPushEnv`` (3 views)
   with the frozen image encoder (a randomly initialised block-slot SceneModel at ``--encoder-scale``) as the
@@ -61,13 +65,36 @@ def update_rates(policy, args) -> dict:
         tr.buffer.extend(tr.env.rollout(tr.T, break_when_any_done=False))
         tr.buffer.assembler.reset()
     tr.update()
+    gflop = update_gflop(tr)
     wall, cpu = _timed(tr.update, args.updates)
     s_wall, s_cpu = _timed(lambda: tr.buffer.sample(args.batch_size), 20)
     tr.env.close()
     return {"policy": policy, "updates_per_s": 1 / wall, "ms_per_update": 1000 * wall,
-            "cpu_s_per_update": cpu, "her_sample_ms": 1000 * s_wall, "her_sample_cpu_ms": 1000 * s_cpu,
+            "cpu_s_per_update": cpu, "gflop_per_update": gflop, "her_sample_ms": 1000 * s_wall, "her_sample_cpu_ms": 1000 * s_cpu,
             "actor_params": sum(p.numel() for p in tr.actor.parameters()),
             "slots": [tr.layout.num_slots, tr.layout.slot_dim]}
+
+
+def update_gflop(tr) -> float:
+    """Floating-point work of one ``Trainer.update`` (mean of a critic-only and a critic + actor step), in GFLOP."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        for _ in range(int(tr.rl["policy_delay"])):
+            tr.update()
+    return counter.get_total_flops() / int(tr.rl["policy_delay"]) / 1e9
+
+
+def fp32_matmul_rate(args) -> dict:
+    """GFLOP/s of a float32 ``addmm`` at the attention policies' typical shape (best of 3 blocks, CPU time)."""
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.to_container(_compose(["policy=eit", f"scale={args.scale}", "out=/tmp/blockrl-rl-throughput"]),
+                                 resolve=True)
+    m, k, n = 3 * args.batch_size, int(cfg["policy"]["embed_dim"]), int(cfg["policy"]["mlp_hidden"])
+    x, w, b = torch.randn(m, k), torch.randn(k, n), torch.randn(n)
+    best = min(_timed(lambda: torch.addmm(b, x, w), 200)[1] for _ in range(3))
+    return {"shape": [m, k, n], "gflops": 2 * m * k * n / best / 1e9}
 
 
 def plain_td3_rates(args) -> dict:
@@ -187,8 +214,10 @@ def main() -> None:
            "load_avg_1min": os.getloadavg()[0], "updates": [update_rates(p, args) for p in args.policies.split(",")]}
     plain = plain_td3_rates(args)
     out["plain_td3"] = plain
+    out["fp32_matmul"] = rate = fp32_matmul_rate(args)
     for row in out["updates"]:  # the framework's cost over the bare step (the issue's target: MLP within 1.5x)
         row["cpu_ratio_to_plain_td3"] = row["cpu_s_per_update"] / plain["cpu_s_per_update"]
+        row["arithmetic_floor_ms"] = 1000 * row["gflop_per_update"] / rate["gflops"]
     if not args.skip_collection:
         out["collection"] = collection_rates(args)
     out["load_avg_1min_end"] = os.getloadavg()[0]
