@@ -20,6 +20,22 @@ def test_distances_reward_and_success():
     assert np.allclose(rl.average_object_distance(achieved, desired), [0.035, 0.255])
 
 
+def test_object_progress_counts_moved_and_closer_objects_per_slot():
+    goal = np.array([[[0.2, 0.0], [0.0, 0.2]], [[0.2, 0.0], [0.0, 0.2]]])
+    start = np.zeros((2, 2, 2))
+    # episode 0: object 1 pushed 5 cm towards its goal, object 2 untouched;
+    # episode 1: object 1 pushed 3 cm away from its goal, object 2 moved 1 cm (below the 2 cm threshold)
+    final = np.array([[[0.05, 0.0], [0.0, 0.0]], [[-0.03, 0.0], [0.0, 0.01]]])
+    p = rl.object_progress(start, final, goal)
+    assert p == pytest.approx({"moved_objects": 0.5, "closer_objects": 0.25, "closer_object_1": 0.5,
+                               "closer_object_2": 0.0})
+    one = rl.object_progress(start[:, :1], final[:, :1], goal[:, :1])
+    assert one == pytest.approx({"moved_objects": 1.0, "closer_objects": 0.5})  # no per-slot keys for one object
+    assert rl.object_progress(torch.zeros(1, 1, 3), torch.zeros(1, 1, 3), torch.ones(1, 1, 3))["moved_objects"] == 0.0
+    with pytest.raises(ValueError, match=r"\[E, K, 2\]"):
+        rl.object_progress(start, final[:1], goal)
+
+
 def test_z_is_ignored_and_torch_inputs():
     a = torch.tensor([[[0.0, 0.0, 1.0]]])
     d = torch.tensor([[[0.0, 0.0, 0.0]]])

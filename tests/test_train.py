@@ -293,6 +293,8 @@ def test_cli_config_runs_on_the_real_state_env(tmp_path):
     m = train_mod._main(cfg)
     assert m["status"] == "done" and m["frames"] == 60 and m["horizon"] == 30 and m["policy"] == "bt"
     assert (tmp_path / "train.csv").exists() and (tmp_path / "checkpoint.pt").exists()
+    last = list(__import__("csv").DictReader(open(tmp_path / "train.csv")))[-1]
+    assert 0.0 <= float(last["eval/moved_objects"]) <= 1.0 and 0.0 <= float(last["eval/closer_objects"]) <= 1.0
     ckpt = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
     assert ckpt["config"]["rl"]["batch_size"] == 32 and ckpt["layout"]["num_blocks"] == 4
 
@@ -315,7 +317,7 @@ def test_experiment_presets_compose(name, encoder, policy, k):
 
 
 def test_evaluate_scores_each_env_s_first_episode():
-    from blockrl.metrics.rl import episode_metrics
+    from blockrl.metrics.rl import episode_metrics, object_progress
     from blockrl.train.train import evaluate
     from torchrl.envs import SerialEnv, TransformedEnv
 
@@ -328,10 +330,14 @@ def test_evaluate_scores_each_env_s_first_episode():
     actor = TensorDictModule(Actor(), ["slots", "goal_slots"], ["action"])
     m, td = evaluate(env, actor, episodes=2, horizon=5, radius=0.04, seed=0)
     nxt = td["next"]
-    ref = episode_metrics(torch.stack([nxt["achieved_goal"][0, 2], nxt["achieved_goal"][1, 4]]),
-                          torch.stack([nxt["desired_goal"][0, 2], nxt["desired_goal"][1, 4]]),
+    ref_desired = torch.stack([nxt["desired_goal"][0, 2], nxt["desired_goal"][1, 4]])
+    ref = episode_metrics(torch.stack([nxt["achieved_goal"][0, 2], nxt["achieved_goal"][1, 4]]), ref_desired,
                           [nxt["reward"][0, :3, 0], nxt["reward"][1, :5, 0]], 0.04)
     assert m == pytest.approx(ref)
+    mp, td = evaluate(env, actor, episodes=2, horizon=5, radius=0.04, seed=0, progress=True)
+    start = td["achieved_goal"][:, 0]
+    final = torch.stack([nxt["achieved_goal"][0, 2], nxt["achieved_goal"][1, 4]])
+    assert mp == pytest.approx({**ref, **object_progress(start, final, ref_desired)})
 
 
 class ReachEnv(__import__("test_transform").FakePushEnv):

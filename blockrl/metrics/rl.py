@@ -88,6 +88,26 @@ def episode_metrics(final_achieved, final_desired, rewards, radius: float) -> di
     }
 
 
+def object_progress(start_achieved, final_achieved, desired, threshold: float = 0.02) -> dict[str, float]:
+    """What the policy did to each object, not in the paper: a diagnostic of where learning stands.
+
+    ``moved_objects``: the share of (episode, object) pairs whose object moved more than ``threshold`` (m) from
+    its start; ``closer_objects``: the share that ended more than ``threshold`` closer to their goal than they
+    started. With several objects, ``closer_object_<i>`` gives the latter per object slot ``i`` (1-based): a policy
+    that pushes only one of them (say the slot its 1-object warm start knew) shows there before it shows in success.
+    Inputs ``[E, K, 2]`` (extra coords ignored).
+    """
+    a0, a, d = _np(start_achieved), _np(final_achieved), _np(desired)
+    if not (a0.shape == a.shape == d.shape) or a.ndim != 3 or a.shape[-1] < 2:
+        raise ValueError(f"start {a0.shape}, final {a.shape} and desired {d.shape} must all be [E, K, 2] positions")
+    moved = np.linalg.norm(a[..., :2] - a0[..., :2], axis=-1) > threshold
+    closer = object_distances(a, d) < object_distances(a0, d) - threshold
+    out = {"moved_objects": float(moved.mean()), "closer_objects": float(closer.mean())}
+    if a.shape[1] > 1:
+        out.update({f"closer_object_{i + 1}": float(c) for i, c in enumerate(closer.mean(axis=0))})
+    return out
+
+
 def mean_std_over_seeds(per_seed: Sequence[Mapping[str, float]], ddof: int = 0) -> dict[str, dict[str, float]]:
     """``{metric: {"mean", "std", "n"}}`` over seeds (the paper's ``mean +- std`` over 3 seeds).
 

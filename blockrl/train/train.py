@@ -271,10 +271,12 @@ def linear_decay(init: float, episodes: int, start: int, end: int, final_fractio
 
 # ---------------------------------------------------------------------------------------------- evaluation
 @torch.no_grad()
-def evaluate(env, actor, episodes: int, horizon: int, radius: float, seed: int) -> tuple[dict, TensorDictBase]:
+def evaluate(env, actor, episodes: int, horizon: int, radius: float, seed: int,
+             progress: bool = False) -> tuple[dict, TensorDictBase]:
     """Deterministic actor on ``episodes`` goals (in batches of the env's size); returns the five metrics
-    (paper Eq. 12-16, :func:`blockrl.metrics.rl.episode_metrics`) and the stacked rollouts."""
-    from blockrl.metrics.rl import episode_metrics
+    (paper Eq. 12-16, :func:`blockrl.metrics.rl.episode_metrics`), with ``progress`` also what happened to each
+    object (:func:`blockrl.metrics.rl.object_progress`), and the stacked rollouts."""
+    from blockrl.metrics.rl import episode_metrics, object_progress
 
     n = env.batch_size[0]
     rolls = []
@@ -289,7 +291,10 @@ def evaluate(env, actor, episodes: int, horizon: int, radius: float, seed: int) 
     end = done.float().argmax(1)
     rows = torch.arange(td.shape[0])
     rewards = [nxt["reward"][i, : int(end[i]) + 1, 0] for i in range(td.shape[0])]
-    metrics = episode_metrics(nxt["achieved_goal"][rows, end], nxt["desired_goal"][rows, end], rewards, radius)
+    final, desired = nxt["achieved_goal"][rows, end], nxt["desired_goal"][rows, end]
+    metrics = episode_metrics(final, desired, rewards, radius)
+    if progress:
+        metrics.update(object_progress(td["achieved_goal"][:, 0], final, desired))
     return metrics, td
 
 
@@ -583,7 +588,7 @@ class Trainer:
             self.eval_env = make_env(self.env_cfg, self.encoder, num_envs=int(self.rl["eval_envs"]),
                                      horizon=self.eval_T, seed=self.seed + 10_000, views=self.views, split="train")
         metrics, _ = evaluate(self.eval_env, self.policy, int(self.rl["eval_episodes"]), self.eval_T, self.radius,
-                              seed=self.seed + 10_000)
+                              seed=self.seed + 10_000, progress=True)
         return metrics
 
     # -------------------------------------------------------------- the loop
