@@ -70,7 +70,8 @@ def update_rates(policy, args) -> dict:
     s_wall, s_cpu = _timed(lambda: tr.buffer.sample(args.batch_size), 20)
     tr.env.close()
     return {"policy": policy, "updates_per_s": 1 / wall, "ms_per_update": 1000 * wall,
-            "cpu_s_per_update": cpu, "gflop_per_update": gflop, "her_sample_ms": 1000 * s_wall, "her_sample_cpu_ms": 1000 * s_cpu,
+            "cpu_s_per_update": cpu, "gflop_per_update": gflop,
+            "her_sample_ms": 1000 * s_wall, "her_sample_cpu_ms": 1000 * s_cpu,
             "actor_params": sum(p.numel() for p in tr.actor.parameters()),
             "slots": [tr.layout.num_slots, tr.layout.slot_dim]}
 

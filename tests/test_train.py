@@ -330,14 +330,12 @@ def test_evaluate_scores_each_env_s_first_episode():
     actor = TensorDictModule(Actor(), ["slots", "goal_slots"], ["action"])
     m, td = evaluate(env, actor, episodes=2, horizon=5, radius=0.04, seed=0)
     nxt = td["next"]
-    ref_desired = torch.stack([nxt["desired_goal"][0, 2], nxt["desired_goal"][1, 4]])
-    ref = episode_metrics(torch.stack([nxt["achieved_goal"][0, 2], nxt["achieved_goal"][1, 4]]), ref_desired,
-                          [nxt["reward"][0, :3, 0], nxt["reward"][1, :5, 0]], 0.04)
-    assert m == pytest.approx(ref)
-    mp, td = evaluate(env, actor, episodes=2, horizon=5, radius=0.04, seed=0, progress=True)
-    start = td["achieved_goal"][:, 0]
     final = torch.stack([nxt["achieved_goal"][0, 2], nxt["achieved_goal"][1, 4]])
-    assert mp == pytest.approx({**ref, **object_progress(start, final, ref_desired)})
+    desired = torch.stack([nxt["desired_goal"][0, 2], nxt["desired_goal"][1, 4]])
+    ref = episode_metrics(final, desired, [nxt["reward"][0, :3, 0], nxt["reward"][1, :5, 0]], 0.04)
+    assert m == pytest.approx(ref)
+    mp, _ = evaluate(env, actor, episodes=2, horizon=5, radius=0.04, seed=0, progress=True)  # the same seeded rollout
+    assert mp == pytest.approx({**ref, **object_progress(td["achieved_goal"][:, 0], final, desired)})
 
 
 class ReachEnv(__import__("test_transform").FakePushEnv):

@@ -24,5 +24,6 @@ __all__ = [
     "SlotMatch", "gather_slots", "mask_iou", "match_slots_to_objects", "object_masks", "slot_masks",
     "mse_to_psnr", "novel_views", "psnr",
     "METRIC_NAMES", "average_object_distance", "average_return", "episode_metrics", "format_mean_std",
-    "max_object_distance", "mean_std_over_seeds", "object_distances", "object_progress", "reward", "success", "success_fraction",
+    "max_object_distance", "mean_std_over_seeds", "object_distances", "object_progress", "reward", "success",
+    "success_fraction",
 ]

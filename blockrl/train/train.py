@@ -37,7 +37,7 @@ from torchrl.objectives import SoftUpdate, TD3Loss, ValueEstimators
 from blockrl.encoders.transform import EncoderTransform, encoder_kind
 from blockrl.policies.normalizer import NormalizedActor, SlotNormalizer
 from blockrl.replay.her import DEFAULT_KEYS, HERReplayBuffer
-from blockrl.train.diagnostics import actor_critic_probe, moved_share
+from blockrl.train.diagnostics import MOVED_M, actor_critic_probe, moved_share
 from blockrl.utils.io import resolve_device
 
 ECRL_HORIZON = {1: 30, 2: 50, 3: 100}
@@ -294,7 +294,7 @@ def evaluate(env, actor, episodes: int, horizon: int, radius: float, seed: int,
     final, desired = nxt["achieved_goal"][rows, end], nxt["desired_goal"][rows, end]
     metrics = episode_metrics(final, desired, rewards, radius)
     if progress:
-        metrics.update(object_progress(td["achieved_goal"][:, 0], final, desired))
+        metrics.update(object_progress(td["achieved_goal"][:, 0], final, desired, threshold=MOVED_M))
     return metrics, td
 
 
