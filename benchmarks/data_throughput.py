@@ -26,6 +26,7 @@ from omegaconf import OmegaConf
 
 from blockrl.data.generate import _init_worker, _worker_sample, build_generator, full_config, generate_dataset, sample_scene
 from blockrl.data.loader import make_loader
+from blockrl.utils.machine import machine_info
 
 CONF = Path(blockrl.__file__).parent / "conf"
 
@@ -94,7 +95,7 @@ def main() -> None:
     ap.add_argument("--scales", nargs="+", default=["tiny", "small", "paper"])
     args = ap.parse_args()
     torch.set_num_threads(1)
-    out: dict = {"scenes": args.scenes, "batch": "8 scenes x 1024 rays, 3 input views", "results": {}}
+    out: dict = {"machine": machine_info(), "scenes": args.scenes, "batch": "8 scenes x 1024 rays, 3 input views", "results": {}}
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.datasets:
             res: dict = {"bytes_per_scene": {s: bytes_per_scene(dataset_cfg(name, s)) for s in ("tiny", "small", "paper")}}

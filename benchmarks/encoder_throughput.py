@@ -31,6 +31,8 @@ import time
 
 import torch
 
+from blockrl.utils.machine import machine_info
+
 REF = dict(num_slots=5, slot_dim=64, num_agent_slots=1, slot_update="vanilla", slot_iters=3, slot_mlp_hidden=128,
            ray_encoding=dict(origin_octaves=15, origin_start=-5, dir_octaves=15, dir_start=0),
            encoder=dict(conv_blocks=[[96, 192], [192, 384], [384, 768]], out_dim=768, depth=2, heads=12, dim_head=64,
@@ -268,7 +270,7 @@ def main() -> None:
     parts = a.only or ["reference", "tiny", "small", "encode", "mixer", "gru"]
     results = {p: _spawn(p, a.reps, a.threads) for p in parts}
     ref = results.pop("reference", {})
-    out = {**{k: ref[k] for k in ("reference_step_ms", "naive_reference_step_ms", "speedup_vs_naive",
+    out = {"machine": machine_info(), **{k: ref[k] for k in ("reference_step_ms", "naive_reference_step_ms", "speedup_vs_naive",
                                    "reference_step_cpu_ms", "naive_reference_step_cpu_ms", "speedup_vs_naive_cpu",
                                    "ratio_vs_public_osrt_1700ms", "meets_half_of_public_osrt") if k in ref},
            "levers": ref.get("levers"), "reference_all_times_ms": ref.get("all_times_ms"),

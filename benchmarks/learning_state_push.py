@@ -27,6 +27,8 @@ import sys
 import time
 from pathlib import Path
 
+from blockrl.utils.machine import machine_info
+
 
 def read_evals(csv_path: Path) -> list[dict]:
     if not csv_path.exists():
@@ -134,7 +136,7 @@ def main() -> None:
                 if proc.returncode == 0 and hold is not None:
                     commands[task] = hold  # reported as the command that continues the run
                     pending.append((task, hold, "a"))
-    result = {"benchmark": "learning_state_push", "scale": args.scale, "overrides": args.overrides,
+    result = {"benchmark": "learning_state_push", "machine": machine_info(), "scale": args.scale, "overrides": args.overrides,
               "wall_minutes": None if args.summarize else round((time.time() - t0) / 60, 2)}
     for pol, k in tasks:
         run = out / f"{pol}-k{k}"

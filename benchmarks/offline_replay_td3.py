@@ -25,6 +25,7 @@ import torch
 from blockrl.policies.factory import BT_CRITICS, POLICIES
 from blockrl.train.train import Trainer
 from blockrl.utils.io import load_checkpoint
+from blockrl.utils.machine import machine_info
 
 SIZE_KEYS = ("embed_dim", "num_heads", "mlp_hidden", "head_layers")
 
@@ -80,7 +81,7 @@ def main() -> None:
                           "q_pred": float(out["q_pred"]), "td_error": float(out["critic/td_error"]),
                           "minutes": round((time.time() - t0) / 60, 2)})
             print(json.dumps(curve[-1]), file=sys.stderr, flush=True)  # progress; stdout: one JSON
-    print(json.dumps({"benchmark": "offline_replay_td3", "run": str(run), "source_frames": ckpt["state"]["frames"],
+    print(json.dumps({"benchmark": "offline_replay_td3", "machine": machine_info(), "run": str(run), "source_frames": ckpt["state"]["frames"],
                       "replay_transitions": len(trainer.buffer), "policy": cfg["policy"], "seed": args.seed,
                       "updates": args.updates, "best_success": max(c["success_rate"] for c in curve),
                       "curve": curve}))

@@ -30,6 +30,8 @@ import warnings
 import blockrl  # noqa: F401  (MUJOCO_GL, import order)
 import torch
 
+from blockrl.utils.machine import machine_info
+
 
 def _compose(overrides):
     from pathlib import Path
@@ -210,7 +212,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     warnings.simplefilter("ignore")
-    out = {"benchmark": "rl_throughput", "batch_size": args.batch_size, "num_objects": args.num_objects,
+    out = {"benchmark": "rl_throughput", "machine": machine_info(), "batch_size": args.batch_size, "num_objects": args.num_objects,
            "policy_scale": args.scale, "torch_threads": args.threads,
            "load_avg_1min": os.getloadavg()[0], "updates": [update_rates(p, args) for p in args.policies.split(",")]}
     plain = plain_td3_rates(args)

@@ -28,6 +28,7 @@ import torch.nn.functional as F
 
 from blockrl.policies.bench import SCALES
 from blockrl.train.pretrain import cpu_has_fast_bf16
+from blockrl.utils.machine import machine_info
 
 
 def best_cpu_ms(fn, n: int, repeats: int) -> float:
@@ -109,7 +110,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     warnings.simplefilter("ignore")
-    out = {"benchmark": "rl_update_levers", "batch_size": args.batch_size, "num_objects": args.num_objects,
+    out = {"benchmark": "rl_update_levers", "machine": machine_info(), "batch_size": args.batch_size, "num_objects": args.num_objects,
            "policy_scale": args.scale, "torch_threads": args.threads, "torch": torch.__version__,
            "cpu_fast_bf16": cpu_has_fast_bf16(),
            "load_avg_1min": os.getloadavg()[0],

@@ -2,6 +2,7 @@
 run on the fake push env (checkpoint, metrics), exact resume, and the stop on a non-finite loss."""
 import copy
 import json
+import os
 
 import pytest
 import torch
@@ -158,7 +159,8 @@ def test_short_run_writes_checkpoint_metrics_and_learns_on_her_batches(full_run)
     assert m["updates"] == 4 * 6
     assert tr.explore.random is False
     assert set(m["final_eval"]) >= {"success_rate", "success_fraction", "avg_return", "max_obj_dist", "avg_obj_dist"}
-    assert json.loads((tmp_path / "metrics.json").read_text())["frames"] == 48
+    written = json.loads((tmp_path / "metrics.json").read_text())
+    assert written["frames"] == 48 and written["machine"]["cpu_count"] == os.cpu_count()
     assert (tmp_path / "checkpoint.pt").exists() and len(list(tmp_path.glob("replay-*.pt"))) == 1
     assert len(tr.buffer) == 48 and tr.buffer.num_episodes == 8
     assert tr.explore.epsilon == pytest.approx(0.15) and tr.explore.sigma == pytest.approx(0.1)  # decayed by 8 eps

@@ -11,6 +11,7 @@ import torch
 from blockrl.encoders.layout import SlotLayout
 from blockrl.utils.io import atomic_write_json, load_checkpoint, prepare_out, save_checkpoint, write_metrics
 from blockrl.utils.logging import RunLogger
+from blockrl.utils.machine import cpu_model, isa_flags, machine_info
 
 
 def test_prepare_out_requires_a_folder(tmp_path):
@@ -98,3 +99,18 @@ def test_run_logger_resume_drops_rows_after_the_checkpoint(tmp_path):
     rows = list(csv.DictReader(open(tmp_path / "train.csv")))
     assert [r["step"] for r in rows] == ["10", "20", "30"] and rows[-1]["loss"] == "3.5"
     assert rows[0]["new_key"] == "" and rows[-1]["new_key"] == "1.0"
+
+
+CPUINFO = """processor\t: 0
+model name\t: Intel(R) Xeon(R) Platinum 8480+
+flags\t\t: fpu sse2 avx2 avx512f avx512_bf16 amx_tile amx_bf16 amx_int8
+"""
+
+
+def test_machine_info_reads_the_model_and_the_extensions_that_set_matmul_speed():
+    assert cpu_model(CPUINFO) == "Intel(R) Xeon(R) Platinum 8480+"
+    assert isa_flags(CPUINFO) == ["avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile"]
+    assert isa_flags("flags\t: fpu sse2 avx2\n") == ["avx2"] and isa_flags("") == []
+    info = machine_info()
+    assert info["cpu_count"] == os.cpu_count() and info["torch"] == torch.__version__
+    json.dumps(info)  # goes into benchmark JSON and metrics.json as is

@@ -728,11 +728,13 @@ class Trainer:
         return load_checkpoint(p)["state"]["frames"]
 
     def _finish(self, write_metrics, status: str, error: str | None = None) -> dict:
+        from blockrl.utils.machine import machine_info
+
         m = {"status": status, "frames": self.state["frames"], "episodes": self.state["episodes"],
              "updates": self.state["updates"], "minutes": self.state["elapsed_s"] / 60,
              "best_eval_success": self.state["best_success"], "final_eval": self.state["last_eval"],
              "num_objects": self.num_objects, "horizon": self.T, "policy": getattr(self.policy_factory, "name", "?"),
-             "encoder": encoder_kind(self.encoder)}
+             "encoder": encoder_kind(self.encoder), "machine": machine_info()}  # "minutes" depend on it
         if error:
             m["error"] = error
         write_metrics(self.out, m)
