@@ -95,7 +95,8 @@ def main() -> None:
     ap.add_argument("--scales", nargs="+", default=["tiny", "small", "paper"])
     args = ap.parse_args()
     torch.set_num_threads(1)
-    out: dict = {"machine": machine_info(), "scenes": args.scenes, "batch": "8 scenes x 1024 rays, 3 input views", "results": {}}
+    out: dict = {"machine": machine_info(), "scenes": args.scenes, "batch": "8 scenes x 1024 rays, 3 input views",
+                 "results": {}}
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.datasets:
             res: dict = {"bytes_per_scene": {s: bytes_per_scene(dataset_cfg(name, s)) for s in ("tiny", "small", "paper")}}

@@ -270,15 +270,16 @@ def main() -> None:
     parts = a.only or ["reference", "tiny", "small", "encode", "mixer", "gru"]
     results = {p: _spawn(p, a.reps, a.threads) for p in parts}
     ref = results.pop("reference", {})
-    out = {"machine": machine_info(), **{k: ref[k] for k in ("reference_step_ms", "naive_reference_step_ms", "speedup_vs_naive",
+    out = {"machine": machine_info(), **{k: ref[k] for k in (
+                                   "reference_step_ms", "naive_reference_step_ms", "speedup_vs_naive",
                                    "reference_step_cpu_ms", "naive_reference_step_cpu_ms", "speedup_vs_naive_cpu",
                                    "ratio_vs_public_osrt_1700ms", "meets_half_of_public_osrt") if k in ref},
            "levers": ref.get("levers"), "reference_all_times_ms": ref.get("all_times_ms"),
            "reference_error": ref.get("error"), "tiny": results.get("tiny"), "small": results.get("small"),
            "encode_latency_ms_3views_64px_batch1": results.get("encode"), "mixer": results.get("mixer"),
-           "block_gru": results.get("gru"), "torch_threads": a.threads, "torch": torch.__version__,
+           "block_gru": results.get("gru"), "torch_threads": a.threads,
            "cpu_bf16_native": ref.get("bf16_cpu"), "load_average_before_after": [load0, os.getloadavg()],
-           "cpu_count": os.cpu_count(), "reps": a.reps,
+           "reps": a.reps,
            "note": "medians of few reps on a CPU shared with other jobs: timing noise of tens of percent"}
     print(json.dumps({k: v for k, v in out.items() if v is not None}))
 

@@ -61,7 +61,7 @@ def main() -> None:
     from blockrl.envs import FrankaPushEnv
 
     n = args.steps
-    out: dict = {"machine": machine_info(), "steps_per_setting": n, "cpu_count": os.cpu_count(), "load_avg_start": os.getloadavg()[0],
+    out: dict = {"machine": machine_info(), "steps_per_setting": n,
                  "units": "[per wall second, per CPU second of this process] env steps (batched: summed over "
                           "sub-envs; ParallelEnv CPU excludes the workers) or 3-view renders"}
     out["renderer_3views_64_rgb"] = _render_rate(64, False, n)

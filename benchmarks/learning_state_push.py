@@ -136,7 +136,8 @@ def main() -> None:
                 if proc.returncode == 0 and hold is not None:
                     commands[task] = hold  # reported as the command that continues the run
                     pending.append((task, hold, "a"))
-    result = {"benchmark": "learning_state_push", "machine": machine_info(), "scale": args.scale, "overrides": args.overrides,
+    result = {"benchmark": "learning_state_push", "machine": machine_info(), "scale": args.scale,
+              "overrides": args.overrides,
               "wall_minutes": None if args.summarize else round((time.time() - t0) / 60, 2)}
     for pol, k in tasks:
         run = out / f"{pol}-k{k}"

@@ -81,7 +81,8 @@ def main() -> None:
                           "q_pred": float(out["q_pred"]), "td_error": float(out["critic/td_error"]),
                           "minutes": round((time.time() - t0) / 60, 2)})
             print(json.dumps(curve[-1]), file=sys.stderr, flush=True)  # progress; stdout: one JSON
-    print(json.dumps({"benchmark": "offline_replay_td3", "machine": machine_info(), "run": str(run), "source_frames": ckpt["state"]["frames"],
+    print(json.dumps({"benchmark": "offline_replay_td3", "machine": machine_info(), "run": str(run),
+                      "source_frames": ckpt["state"]["frames"],
                       "replay_transitions": len(trainer.buffer), "policy": cfg["policy"], "seed": args.seed,
                       "updates": args.updates, "best_success": max(c["success_rate"] for c in curve),
                       "curve": curve}))

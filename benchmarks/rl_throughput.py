@@ -212,9 +212,9 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     warnings.simplefilter("ignore")
-    out = {"benchmark": "rl_throughput", "machine": machine_info(), "batch_size": args.batch_size, "num_objects": args.num_objects,
-           "policy_scale": args.scale, "torch_threads": args.threads,
-           "load_avg_1min": os.getloadavg()[0], "updates": [update_rates(p, args) for p in args.policies.split(",")]}
+    out = {"benchmark": "rl_throughput", "machine": machine_info(), "batch_size": args.batch_size,
+           "num_objects": args.num_objects, "policy_scale": args.scale,
+           "updates": [update_rates(p, args) for p in args.policies.split(",")]}
     plain = plain_td3_rates(args)
     out["plain_td3"] = plain
     out["fp32_matmul"] = rate = fp32_matmul_rate(args)

@@ -110,10 +110,8 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     warnings.simplefilter("ignore")
-    out = {"benchmark": "rl_update_levers", "machine": machine_info(), "batch_size": args.batch_size, "num_objects": args.num_objects,
-           "policy_scale": args.scale, "torch_threads": args.threads, "torch": torch.__version__,
-           "cpu_fast_bf16": cpu_has_fast_bf16(),
-           "load_avg_1min": os.getloadavg()[0],
+    out = {"benchmark": "rl_update_levers", "machine": machine_info(), "batch_size": args.batch_size,
+           "num_objects": args.num_objects, "policy_scale": args.scale, "cpu_fast_bf16": cpu_has_fast_bf16(),
            "critic": [critic_levers(p, args) for p in args.policies.split(",")],
            "attention": attention_levers(args)}
     out["load_avg_1min_end"] = os.getloadavg()[0]

@@ -171,7 +171,8 @@ def main(argv=None) -> dict:
             record()
     if not curve or curve[-1]["step"] != step:
         record()
-    result = {"benchmark": "slot_attention_2d", "machine": machine_info(), "data": a.data, "train_views": int(train_x.shape[0]),
+    result = {"benchmark": "slot_attention_2d", "machine": machine_info(), "data": a.data,
+              "train_views": int(train_x.shape[0]),
               "config": {k: v for k, v in vars(a).items() if k not in ("data", "out")},
               "ms_per_step": round(1000 * (time.perf_counter() - t0) / max(step, 1), 1),
               "final": curve[-1], "best_obj_fg_ari": max(r["obj_fg_ari"] for r in curve), "curve": curve}

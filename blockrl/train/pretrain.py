@@ -20,7 +20,6 @@ import math
 import os
 import random
 import time
-from pathlib import Path
 
 import hydra
 import numpy as np
@@ -251,11 +250,9 @@ def _amp_dtype(cfg: DictConfig, device: torch.device):
 
 def cpu_has_fast_bf16() -> bool:
     """AMX / AVX512-BF16 CPUs run bf16 matmuls and convolutions natively (oneDNN)."""
-    try:
-        flags = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return False
-    return "amx_bf16" in flags or "avx512_bf16" in flags
+    from blockrl.utils.machine import isa_flags
+
+    return bool({"amx_bf16", "avx512_bf16"} & set(isa_flags()))
 
 
 def run(cfg: DictConfig) -> dict:

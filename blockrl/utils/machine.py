@@ -39,11 +39,14 @@ def machine_info() -> dict:
     """A JSON-ready description of this machine, for benchmark outputs and run folders."""
     import torch
 
-    return {"cpu_model": cpu_model(), "cpu_count": os.cpu_count(), "isa": isa_flags(),
+    text = _cpuinfo()
+    return {"cpu_model": cpu_model(text), "cpu_count": os.cpu_count(), "isa": isa_flags(text),
             "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
             "load_avg_1min": round(os.getloadavg()[0], 2)}
 
 
 def _cpuinfo() -> str:
-    path = Path("/proc/cpuinfo")
-    return path.read_text() if path.exists() else ""
+    try:
+        return Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return ""
