@@ -245,3 +245,65 @@ def test_moved_flags_are_restored_from_the_stored_positions():
     other.load_state_dict(state)
     assert torch.equal(other.moved, buf.moved) and other.moved.sum() == 3
     assert torch.equal(other.sample(16)["episode"], buf.sample(16)["episode"])
+
+
+def _goal_slots_from_positions(sub):
+    """goal slots whose first K rows hold the desired positions, as encoder=state's goal_fn derives them"""
+    slots = torch.zeros(sub.shape[0], N, D)
+    slots[:, :K, :2] = sub["desired_goal"]
+    return slots
+
+
+def _independent(her_ratio, seed=0):
+    T = 6
+    buf = HERReplayBuffer(40 * T, T, her_ratio=her_ratio, goal_source="encoder", goal_fn=_goal_slots_from_positions,
+                          her_objects="independent", seed=seed)
+    col = FakeCollector(3, T, 8, seed=seed)
+    for _ in range(6):
+        buf.extend(col.batch())
+    return buf
+
+
+def test_independent_relabelling_takes_each_objects_goal_from_its_own_future_step():
+    buf = _independent(her_ratio=1.0)
+    s = buf.sample(512)
+    steps = s["object_goal_step"]
+    assert steps.shape == (512, K) and (steps >= s["step"][:, None]).all()
+    assert (steps < buf.lengths[s["episode"]][:, None]).all()
+    for i in range(K):  # object i's goal is where object i was after its own step t'_i
+        stored = buf.storage[s["episode"], steps[:, i]].get(("next", "achieved_goal"))[:, i]
+        assert torch.equal(s["desired_goal"][:, i], stored)
+    assert (steps[:, 0] != steps[:, 1]).float().mean() > 0.3  # the objects' steps are drawn apart
+    assert torch.equal(s["goal_step"], steps.max(-1).values)
+    assert torch.equal(s["goal_slots"][:, :K, :2], s["desired_goal"])  # goal slots follow the new positions
+    expected = goal_reward(s["next", "achieved_goal"], s["desired_goal"])
+    assert torch.allclose(s["next", "reward"], expected)
+
+
+def test_independent_relabelling_keeps_the_real_goal_of_the_objects_it_leaves():
+    buf = _independent(her_ratio=0.5, seed=1)
+    s = buf.sample(4000)
+    kept = s["object_goal_step"] == s["step"][:, None]
+    real = buf.storage[s["episode"], s["step"]].get("desired_goal")
+    # an object whose goal step is t either kept the episode's goal or drew t' = t (then its goal is where it ended)
+    same_step = buf.storage[s["episode"], s["step"]].get(("next", "achieved_goal"))
+    ok = (s["desired_goal"] == real).all(-1) | (s["desired_goal"] == same_step).all(-1)
+    assert ok[kept].all()
+    relabelled = (s["desired_goal"] != real).any(-1)
+    mixed = relabelled.sum(-1) == 1
+    assert 0.4 < mixed.float().mean() < 0.6  # 2 * 0.5 * 0.5 of the rows relabel exactly one of the two objects
+    assert torch.equal(s["her"], relabelled.any(-1) | (~kept).any(-1))
+
+
+def test_joint_relabelling_takes_every_objects_goal_from_one_step():
+    buf, _ = _filled(her_ratio=1.0)
+    s = buf.sample(256)
+    steps = s["object_goal_step"]
+    assert torch.equal(steps[:, 0], steps[:, 1]) and torch.equal(s["goal_step"], steps[:, 0])
+
+
+def test_independent_relabelling_needs_goals_from_positions():
+    with pytest.raises(ValueError, match="her_objects='independent' needs goal_source='encoder'"):
+        HERReplayBuffer(100, 5, her_objects="independent")
+    with pytest.raises(ValueError, match="her_objects must be one of"):
+        HERReplayBuffer(100, 5, her_objects="per_goal")

@@ -395,6 +395,22 @@ def test_demonstrations_fill_their_buffer_and_a_share_of_every_batch(tmp_path):
     assert resumed.load() and resumed.demo_buffer.num_episodes == 2  # the demonstrations are checkpointed
 
 
+def test_independent_her_relabels_two_objects_apart_and_rebuilds_their_goal_slots(tmp_path):
+    cfg = make_cfg(frames=24, her_ratio=0.5, her_objects="independent", batch_size=512)
+    cfg["env"] = {"_target_": "blockrl.envs.FrankaPushEnv", "num_objects": 2, "render": False}
+    cfg["encoder"]["num_objects"] = 2
+    tr = Trainer(cfg, tmp_path)
+    tr.buffer.extend(tr.env.rollout(tr.T, break_when_any_done=False))
+    batch = tr.sample_batch()
+    steps = batch["object_goal_step"]
+    assert steps.shape == (512, 2) and (steps[:, 0] != steps[:, 1]).any()
+    goal = tr.encoder.encode_goal(batch["desired_goal"], batch["object_factors"], batch["object_pos"])
+    her = batch["her"]
+    assert her.any() and torch.allclose(batch["goal_slots"][her], goal[her])  # rebuilt from the mixed goals
+    with pytest.raises(ValueError, match="her_objects='independent' needs goal_source='encoder'"):
+        Trainer({**cfg, "rl": {**cfg["rl"], "her_goal_source": "future_slots"}}, tmp_path / "img")
+
+
 def test_bc_term_clones_demonstrations_only_where_the_critic_prefers_them():
     loss, actor = _loss(bc_weight=1.0)
     b = _batch(8)

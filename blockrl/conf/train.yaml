@@ -55,6 +55,8 @@ rl:
   her_ratio: ${scale.rl.her_ratio}            # fraction of relabelled goals per batch
   moved_fraction: ${scale.rl.moved_fraction}    # share of every batch from episodes that moved an object > 2 cm
   her_goal_source: null        # null: "encoder" for encoder=state, "future_slots" (the future step's slots) for images
+  her_objects: joint           # joint (ECRL, the paper): one future step for all objects; independent: each object's
+                               # goal relabelled on its own (needs her_goal_source=encoder, i.e. encoder=state)
   utd_ratio: 0.5               # gradient steps per env transition
   policy_delay: 2
   target_noise: 0.2

@@ -29,6 +29,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import LazyTensorStorage
 
 GOAL_SOURCES = ("future_slots", "encoder")
+HER_OBJECTS = ("joint", "independent")
 
 #: keys kept per step (everything else, images above all, is dropped before storage)
 DEFAULT_KEYS: tuple = (
@@ -113,13 +114,21 @@ class HERReplayBuffer:
             rewards only change on contact, and few exploratory episodes touch an object, so uniform batches hold
             almost no transition from which a critic can learn what pushing does (in the spirit of Zhao and
             Tresp's 2018 energy-based prioritisation for HER). 0 (the default) is uniform sampling.
+        her_objects: ``"joint"`` (ECRL, the paper): a relabelled row takes every object's goal from one future step.
+            ``"independent"``: each object's goal is relabelled on its own, with probability ``her_ratio`` and from
+            its own future step, and otherwise keeps the episode's goal. With several objects that yields goals in
+            which some objects already sit at their (hindsight) goal while others still have the real one, the
+            "push this one, leave that one" sub-tasks a multi-object policy has to learn, which joint relabelling
+            produces only when the agent happened to leave an object alone. Needs ``goal_source="encoder"``: goal
+            slots must follow per-object positions, and image slots are not tied to objects.
         seed: seeds the sampling generator (saved and restored with :meth:`state_dict`).
     """
 
     def __init__(self, capacity: int, max_episode_steps: int, her_ratio: float = 0.3, success_radius: float = 0.04,
                  goal_source: str = "future_slots", goal_fn: Callable[[TensorDictBase], torch.Tensor] | None = None,
                  keys: Sequence = DEFAULT_KEYS, seed: int = 0, device: str | torch.device = "cpu",
-                 reward_scale: float = 1.0, moved_fraction: float = 0.0, moved_threshold: float = 0.02) -> None:
+                 reward_scale: float = 1.0, moved_fraction: float = 0.0, moved_threshold: float = 0.02,
+                 her_objects: str = "joint") -> None:
         if not 0.0 <= her_ratio <= 1.0:
             raise ValueError(f"her_ratio must be in [0, 1], got {her_ratio}")
         if not 0.0 <= moved_fraction < 1.0:
@@ -128,6 +137,12 @@ class HERReplayBuffer:
             raise ValueError(f"goal_source must be one of {GOAL_SOURCES}, got {goal_source!r}")
         if goal_source == "encoder" and goal_fn is None:
             raise ValueError("goal_source='encoder' needs goal_fn(sample) -> goal_slots")
+        if her_objects not in HER_OBJECTS:
+            raise ValueError(f"her_objects must be one of {HER_OBJECTS}, got {her_objects!r}")
+        if her_objects == "independent" and goal_source != "encoder":
+            raise ValueError("her_objects='independent' needs goal_source='encoder' (goal slots computed from "
+                             "per-object positions, as encoder=state does); the future step's slots of an image "
+                             "encoder cannot be split by object")
         if max_episode_steps < 1 or capacity < max_episode_steps:
             raise ValueError(f"capacity ({capacity}) must hold at least one episode of {max_episode_steps} steps")
         self.T = int(max_episode_steps)
@@ -137,6 +152,7 @@ class HERReplayBuffer:
         self.reward_scale = float(reward_scale)
         self.goal_source = goal_source
         self.goal_fn = goal_fn
+        self.her_objects = her_objects
         self.assembler = EpisodeAssembler(keys)
         self.storage = LazyTensorStorage(self.max_episodes, device=device)
         self.lengths = torch.zeros(self.max_episodes, dtype=torch.long)
@@ -195,8 +211,9 @@ class HERReplayBuffer:
     def sample(self, batch_size: int) -> TensorDictBase:
         """A batch of transitions ready for ``TD3Loss`` (``next.goal_slots`` equals ``goal_slots``).
 
-        Extra keys: ``episode`` (storage row), ``step`` (t), ``her`` (bool), ``goal_step`` (t' for relabelled
-        rows, t for the others).
+        Extra keys: ``episode`` (storage row), ``step`` (t), ``her`` (bool: some object's goal relabelled),
+        ``object_goal_step`` (``[B, K]``: the step t' each object's goal comes from, t where it kept the episode's
+        goal) and ``goal_step`` (its maximum over objects).
         """
         if len(self) == 0:
             raise RuntimeError("the replay buffer holds no finished episode yet")
@@ -204,30 +221,40 @@ class HERReplayBuffer:
         ep = self._sample_episodes(batch_size, g)
         lengths = self.lengths[ep]
         t = (torch.rand(batch_size, generator=g) * lengths).long().clamp_max(lengths - 1)
-        her = torch.rand(batch_size, generator=g) < self.her_ratio
-        # future strategy: t' uniform in [t, L-1]
-        future = t + (torch.rand(batch_size, generator=g) * (lengths - t)).long().clamp_max(lengths - 1 - t)
-        goal_t = torch.where(her, future, t)
-
         sample = self.storage[ep, t].clone()
+        desired = sample.get("desired_goal")
+        k = desired.shape[-2]
+        if self.her_objects == "joint":
+            relabel = (torch.rand(batch_size, generator=g) < self.her_ratio)[:, None].expand(batch_size, k)
+            u = torch.rand(batch_size, generator=g)[:, None].expand(batch_size, k)
+        else:
+            relabel = torch.rand(batch_size, k, generator=g) < self.her_ratio
+            u = torch.rand(batch_size, k, generator=g)
+        # future strategy: t' uniform in [t, L-1], per object
+        future = t[:, None] + (u * (lengths - t)[:, None]).long().clamp_max((lengths - 1 - t)[:, None])
+        goal_t = torch.where(relabel, future, t[:, None])  # [B, K]
+        her = relabel.any(-1)
+
         if her.any():
             rows = her.nonzero().squeeze(-1)
-            future_keys = [("next", "achieved_goal")] + [("next", "slots")] * (self.goal_source == "future_slots")
-            fut = self._stored(future_keys)[ep[rows], goal_t[rows]]
-            desired = sample.get("desired_goal")
-            desired[rows] = fut.get(("next", "achieved_goal")).to(desired.dtype)
+            if self.her_objects == "joint":
+                future_keys = [("next", "achieved_goal")] + [("next", "slots")] * (self.goal_source == "future_slots")
+                fut = self._stored(future_keys)[ep[rows], goal_t[rows, 0]]
+                desired[rows] = fut.get(("next", "achieved_goal")).to(desired.dtype)
+                if self.goal_source == "future_slots":
+                    goal_slots = sample.get("goal_slots")
+                    goal_slots[rows] = fut.get(("next", "slots")).to(goal_slots.dtype)
+                    sample.set("goal_slots", goal_slots)
+            else:  # object i's goal from its own step: entry [r, i, i] of the [R, K, K, 2] gather
+                ach = self._stored([("next", "achieved_goal")])[ep[rows, None].expand(-1, k), goal_t[rows]]
+                ach = ach.get(("next", "achieved_goal")).diagonal(dim1=1, dim2=2).transpose(1, 2)
+                desired[rows] = torch.where(relabel[rows, :, None], ach.to(desired.dtype), desired[rows])
             sample.set("desired_goal", desired)
-            if self.goal_source == "future_slots":
+            if self.goal_source == "encoder":
                 goal_slots = sample.get("goal_slots")
-                goal_slots[rows] = fut.get(("next", "slots")).to(goal_slots.dtype)
-                sample.set("goal_slots", goal_slots)
-            else:
-                new = self.goal_fn(sample[rows])
-                goal_slots = sample.get("goal_slots")
-                goal_slots[rows] = new.to(goal_slots.dtype)
+                goal_slots[rows] = self.goal_fn(sample[rows]).to(goal_slots.dtype)
                 sample.set("goal_slots", goal_slots)
         achieved = sample.get(("next", "achieved_goal"))
-        desired = sample.get("desired_goal")
         reward = goal_reward(achieved, desired) * self.reward_scale
         sample.set(("next", "reward"), reward.to(sample.get(("next", "reward")).dtype).reshape(
             sample.get(("next", "reward")).shape))
@@ -239,7 +266,8 @@ class HERReplayBuffer:
         sample.set("episode", ep)
         sample.set("step", t)
         sample.set("her", her)
-        sample.set("goal_step", goal_t)
+        sample.set("object_goal_step", goal_t)
+        sample.set("goal_step", goal_t.max(-1).values)
         return sample
 
     # ---------------------------------------------------------------- checkpoints
