@@ -373,3 +373,25 @@ def test_state_dict_round_trip_with_saved_layout(name):
     rebuilt.load_state_dict(actor.state_dict())
     s, g = slots(3), slots(3, seed=1)
     torch.testing.assert_close(rebuilt.module(s, g), actor.module(s, g))
+
+
+@pytest.mark.parametrize("num_keys", [1, 2, 4, 5])
+def test_written_out_attention_matches_sdpa_values_and_gradients(num_keys, monkeypatch):
+    """Few keys take the broadcast path; it must equal torch's SDPA, with any leading dims and under vmap."""
+    import blockrl.policies.common as common
+
+    torch.manual_seed(0)
+    attn = common.MultiHeadAttention(16, 4)
+    x = torch.randn(2, 3, 3, 16, requires_grad=True)
+    c = torch.randn(2, 3, num_keys, 16, requires_grad=True)
+    y = attn(x, c)
+    gx, gc = torch.autograd.grad(y.square().sum(), (x, c))
+    q = attn.q(x).unflatten(-1, (4, 4)).transpose(-3, -2)
+    k, v = attn.kv(c).unflatten(-1, (8, 4)).transpose(-3, -2).chunk(2, dim=-3)
+    reference = attn.out(torch.nn.functional.scaled_dot_product_attention(q, k, v).transpose(-3, -2).flatten(-2))
+    rx, rc = torch.autograd.grad(reference.square().sum(), (x, c))
+    assert torch.allclose(y, reference, atol=1e-5)
+    assert torch.allclose(gx, rx, atol=1e-4) and torch.allclose(gc, rc, atol=1e-4)
+    assert torch.allclose(torch.func.vmap(attn)(x, c), y, atol=1e-5)  # TD3Loss vmaps the twin critics
+    monkeypatch.setattr(common, "SMALL_ATTENTION_KEYS", 0)  # every size through SDPA
+    assert torch.allclose(attn(x, c), y, atol=1e-5)

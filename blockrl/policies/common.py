@@ -31,20 +31,38 @@ def mlp(in_dim: int, hidden: int, out_dim: int, num_layers: int) -> nn.Sequentia
     return nn.Sequential(*layers)
 
 
+#: up to this many keys, attention is written out as broadcast products (see MultiHeadAttention)
+SMALL_ATTENTION_KEYS = 4
+
+
 class MultiHeadAttention(nn.Module):
-    """Multi-head attention on ``[..., T, E]`` queries and ``[..., S, E]`` keys/values via SDPA."""
+    """Multi-head attention on ``[..., T, E]`` queries and ``[..., S, E]`` keys/values.
+
+    The policies attend over a handful of entities (2-6 tokens). For up to :data:`SMALL_ATTENTION_KEYS` keys the
+    scores and the weighted sum are written out as broadcast products in the ``[..., T, h, e]`` layout the
+    projections produce: SDPA's fused CPU kernel loops over every (batch, head) pair and needs the heads moved
+    in front and back, which at a batch of 256 costs more than the arithmetic (benchmarks/rl_throughput.py,
+    README). From 5 keys on, ``F.scaled_dot_product_attention``.
+    """
 
     def __init__(self, embed_dim: int, num_heads: int) -> None:
         super().__init__()
         if embed_dim % num_heads:
             raise ValueError(f"embed_dim {embed_dim} is not divisible by num_heads {num_heads}")
         self.num_heads = num_heads
+        self.head_dim = embed_dim // num_heads
         self.q = nn.Linear(embed_dim, embed_dim)
         self.kv = nn.Linear(embed_dim, 2 * embed_dim)
         self.out = nn.Linear(embed_dim, embed_dim)
 
     def forward(self, x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-        h = self.num_heads
+        h, e = self.num_heads, self.head_dim
+        if c.shape[-2] <= SMALL_ATTENTION_KEYS:
+            q = self.q(x).unflatten(-1, (h, e))  # [..., T, h, e]
+            k, v = self.kv(c).unflatten(-1, (2, h, e)).unbind(-3)  # [..., S, h, e]
+            scores = (q.unsqueeze(-3) * k.unsqueeze(-4)).sum(-1) * e**-0.5  # [..., T, S, h]
+            y = (scores.softmax(-2).unsqueeze(-1) * v.unsqueeze(-4)).sum(-3)  # [..., T, h, e]
+            return self.out(y.flatten(-2))
         q = self.q(x).unflatten(-1, (h, -1)).transpose(-3, -2)  # [..., h, T, e]
         k, v = self.kv(c).unflatten(-1, (2 * h, -1)).transpose(-3, -2).chunk(2, dim=-3)
         if q.dim() != 4:  # SDPA's fused CPU kernel takes [B, h, T, e]; other ranks fall back to a slow path
