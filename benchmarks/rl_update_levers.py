@@ -5,7 +5,8 @@
 For each policy (``eit``, ``bt``) at ``--scale`` sizes, the critic's forward + backward on a batch of
 ``encoder=state`` latents (the unit of work a TD3 update repeats about five times), under each lever:
 
-- ``fp32``: eager float32, the default;
+- ``fp32``: eager float32, the default (attention over up to ``SMALL_ATTENTION_KEYS`` keys written out);
+- ``sdpa_every_size``: the same with every attention through ``F.scaled_dot_product_attention`` (the old default);
 - ``bf16_autocast``: ``torch.autocast("cpu", torch.bfloat16)`` (AMX/AVX512-BF16 matmuls where the CPU has them);
 - ``compile``: ``torch.compile`` of the network (inductor; compile time excluded).
 
@@ -26,6 +27,7 @@ import blockrl  # noqa: F401  (MUJOCO_GL, import order)
 import torch
 import torch.nn.functional as F
 
+import blockrl.policies.common as policy_common
 from blockrl.policies.bench import SCALES
 from blockrl.train.pretrain import cpu_has_fast_bf16
 from blockrl.utils.machine import machine_info
@@ -52,7 +54,7 @@ def critic_levers(policy: str, args) -> dict:
     s = torch.randn(b, layout.num_slots, layout.slot_dim)
     g, a = torch.randn_like(s), torch.rand(b, 3) * 2 - 1
     out = {}
-    for lever in ("fp32", "bf16_autocast", "compile"):
+    for lever in ("fp32", "sdpa_every_size", "bf16_autocast", "compile"):
         torch.manual_seed(0)
         net = get_policy(policy, **SCALES[args.scale]).build_net(layout, critic=True)
         fwd = torch.compile(net) if lever == "compile" else net
@@ -62,10 +64,14 @@ def critic_levers(policy: str, args) -> dict:
                 q = fwd(s, g, a)
             q.float().sum().backward()
 
+        small_keys = policy_common.SMALL_ATTENTION_KEYS
+        policy_common.SMALL_ATTENTION_KEYS = 0 if lever == "sdpa_every_size" else small_keys
         try:
             out[lever] = best_cpu_ms(step, args.n, args.repeats)
         except Exception as e:  # noqa: BLE001 - a lever this torch build cannot run is reported, not fatal
             out[lever] = f"failed: {type(e).__name__}: {str(e)[:200]}"
+        finally:
+            policy_common.SMALL_ATTENTION_KEYS = small_keys
     base = out["fp32"]
     return {"policy": policy, "critic_fwd_bwd_cpu_ms": out,
             "speedup_over_fp32": {k: base / v for k, v in out.items() if isinstance(v, float)}}
