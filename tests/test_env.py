@@ -344,3 +344,21 @@ def test_scripted_pusher_solves_the_task_within_the_horizon(num_objects, expecte
         assert td.shape[0] <= default_horizon(num_objects)
     assert wins / n >= expected
     env.close()
+
+
+def test_moving_objects_leaves_the_other_goals_at_their_start():
+    env = FrankaPushEnv(num_objects=3, render=False, moving_objects=1, seed=3)
+    moved = []
+    for _ in range(12):
+        td = env.reset()
+        start, goal = td["achieved_goal"], td["desired_goal"]
+        stays = (goal - start).norm(dim=-1) < 1e-4
+        assert int(stays.sum()) == 2  # exactly one object has a goal elsewhere
+        moved.append(int((~stays).nonzero()))
+        apart = (goal[:, None] - goal[None]).norm(dim=-1) + torch.eye(3)
+        assert (apart >= env.min_spacing - 1e-6).all()  # the moving goal keeps clear of the objects that stay
+    assert len(set(moved)) > 1  # which object moves is drawn per episode
+    full = FrankaPushEnv(num_objects=2, render=False, moving_objects=2, seed=3).reset()
+    assert ((full["desired_goal"] - full["achieved_goal"]).norm(dim=-1) > 1e-4).all()
+    with pytest.raises(ValueError, match="moving_objects must be in 1..num_objects=2"):
+        FrankaPushEnv(num_objects=2, render=False, moving_objects=3)

@@ -96,6 +96,10 @@ class FrankaPushEnv(EnvBase):
         terminate_on_success: end the episode (``terminated``) once successful.
         ee_start: pusher tip position at the start of every episode.
         random_yaw: spawn objects with a random rotation about z.
+        moving_objects: how many objects get a goal away from where they start (None: all of them). The others'
+            goal is their start, so they are distractors to leave in place: ``num_objects=2 moving_objects=1`` is
+            1-object push beside a second object (which one moves is drawn per episode). Not in the paper; a probe
+            of what makes the K-object task hard, and a curriculum step towards it.
     """
 
     batch_locked = True
@@ -125,6 +129,7 @@ class FrankaPushEnv(EnvBase):
         terminate_on_success: bool = False,
         ee_start: Sequence[float] = (-0.21, 0.0, 0.035),
         random_yaw: bool = False,
+        moving_objects: int | None = None,
         camera_sampler: dict | None = None,
         device: str | torch.device = "cpu",
     ) -> None:
@@ -136,6 +141,10 @@ class FrankaPushEnv(EnvBase):
         if action_scale <= 0 or control_hz <= 0 or success_radius <= 0:
             raise ValueError("action_scale, control_hz and success_radius must be positive")
         self.num_objects = int(num_objects)
+        if moving_objects is not None and not 1 <= int(moving_objects) <= self.num_objects:
+            raise ValueError(f"moving_objects must be in 1..num_objects={self.num_objects} (or null), "
+                             f"got {moving_objects}")
+        self.moving_objects = None if moving_objects is None else int(moving_objects)
         self.image_size = int(image_size)
         self.render_pixels = bool(render)
         self.with_segmentation = bool(segmentation) and self.render_pixels
@@ -206,12 +215,16 @@ class FrankaPushEnv(EnvBase):
         self.rng = np.random.default_rng(seed)
         return seed
 
-    def _spread(self, half: np.ndarray) -> np.ndarray:
-        """xy positions [k,2] in the spawn region whose bounding circles keep the minimum spacing."""
+    def _spread(self, half: np.ndarray, fixed: np.ndarray | None = None, fixed_xy: np.ndarray | None = None
+                ) -> np.ndarray:
+        """xy positions [k,2] in the spawn region whose bounding circles keep the minimum spacing; rows where the
+        bool mask ``fixed`` is set stay at ``fixed_xy``."""
         k = len(half)
         need = np.maximum(self.min_spacing, math.sqrt(2.0) * (half[:, None] + half[None, :]) + 0.005)
         for _ in range(1000):
             xy = self.rng.uniform(self.spawn_low, self.spawn_high, size=(k, 2))
+            if fixed is not None:
+                xy[fixed] = fixed_xy[fixed]
             dist = np.linalg.norm(xy[:, None] - xy[None, :], axis=-1) + np.eye(k) * 1e9
             if (dist >= need).all():
                 return xy
@@ -255,7 +268,13 @@ class FrankaPushEnv(EnvBase):
         self.scene.reset_state()
         self._factors = torch.tensor([s.factors() for s in specs], dtype=torch.int64)
         half = self.scene.object_half_extents()
-        start_xy, goal_xy = self._spread(half), self._spread(half)
+        start_xy = self._spread(half)
+        if self.moving_objects is None or self.moving_objects == self.num_objects:
+            goal_xy = self._spread(half)
+        else:  # the goal of the objects that stay is their start; the others' goals keep clear of them
+            stay = np.ones(self.num_objects, dtype=bool)
+            stay[self.rng.permutation(self.num_objects)[: self.moving_objects]] = False
+            goal_xy = self._spread(half, fixed=stay, fixed_xy=start_xy)
         start_yaw, goal_yaw = self._yaw(), self._yaw()
         if self.num_random_cameras:
             self.cameras = self.camera_sampler.sample(self.rng, self.num_random_cameras)

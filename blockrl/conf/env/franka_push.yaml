@@ -32,6 +32,7 @@ success_radius: 0.04               # R (m, xy)
 horizon: null                      # null: 30/50/100/150 steps for 1/2/3/4 objects (read by the trainer)
 terminate_on_success: false
 ee_start: [-0.21, 0.0, 0.035]
+moving_objects: null              # objects whose goal is away from their start (null: all); the rest stay put
 random_yaw: false
 camera_sampler:                    # HemisphereSampler for cameras=random:N
   target: [-0.1, 0.0, 0.02]        # framed as franka3d's hemisphere (the encoders' training views)
