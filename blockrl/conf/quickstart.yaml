@@ -10,7 +10,7 @@ dataset: franka3d
 encoder: blockslot
 policy: bt
 pretrain_steps: 1000
-state_frames: 6000
+state_frames: 4000
 image_frames: 400
 eval_episodes: 4
 eval_seeds: 1
