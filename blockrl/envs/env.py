@@ -144,7 +144,7 @@ class FrankaPushEnv(EnvBase):
         if moving_objects is not None and not 1 <= int(moving_objects) <= self.num_objects:
             raise ValueError(f"moving_objects must be in 1..num_objects={self.num_objects} (or null), "
                              f"got {moving_objects}")
-        self.moving_objects = None if moving_objects is None else int(moving_objects)
+        self.moving_objects = self.num_objects if moving_objects is None else int(moving_objects)
         self.image_size = int(image_size)
         self.render_pixels = bool(render)
         self.with_segmentation = bool(segmentation) and self.render_pixels
@@ -269,7 +269,7 @@ class FrankaPushEnv(EnvBase):
         self._factors = torch.tensor([s.factors() for s in specs], dtype=torch.int64)
         half = self.scene.object_half_extents()
         start_xy = self._spread(half)
-        if self.moving_objects is None or self.moving_objects == self.num_objects:
+        if self.moving_objects == self.num_objects:
             goal_xy = self._spread(half)
         else:  # the goal of the objects that stay is their start; the others' goals keep clear of them
             stay = np.ones(self.num_objects, dtype=bool)

@@ -41,7 +41,7 @@ class MultiHeadAttention(nn.Module):
     The policies attend over a handful of entities (2-6 tokens). For up to :data:`SMALL_ATTENTION_KEYS` keys the
     scores and the weighted sum are written out as broadcast products in the ``[..., T, h, e]`` layout the
     projections produce: SDPA's fused CPU kernel loops over every (batch, head) pair and needs the heads moved
-    in front and back, which at a batch of 256 costs more than the arithmetic (benchmarks/rl_throughput.py,
+    in front and back, which at a batch of 256 costs more than the arithmetic (benchmarks/rl_update_levers.py,
     README). From 5 keys on, ``F.scaled_dot_product_attention``.
     """
 
