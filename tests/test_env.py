@@ -362,3 +362,13 @@ def test_moving_objects_leaves_the_other_goals_at_their_start():
     assert ((full["desired_goal"] - full["achieved_goal"]).norm(dim=-1) > 1e-4).all()
     with pytest.raises(ValueError, match="moving_objects must be in 1..num_objects=2"):
         FrankaPushEnv(num_objects=2, render=False, moving_objects=3)
+
+
+def test_moving_order_first_always_moves_the_first_objects():
+    env = FrankaPushEnv(num_objects=3, render=False, moving_objects=2, moving_order="first", seed=5)
+    for _ in range(8):
+        td = env.reset()
+        moves = (td["desired_goal"] - td["achieved_goal"]).norm(dim=-1) > 1e-4
+        assert moves.tolist() == [True, True, False]
+    with pytest.raises(ValueError, match=r"moving_order='last'.*\['random', 'first'\]"):
+        FrankaPushEnv(num_objects=2, render=False, moving_objects=1, moving_order="last")

@@ -201,6 +201,23 @@ def test_reward_scale_multiplies_the_recomputed_reward_only():
     assert torch.equal(a["next", "is_success"], b["next", "is_success"])
 
 
+def test_reward_objects_averages_the_first_objects_only_and_success_counts_all():
+    T = 5
+    first = HERReplayBuffer(20 * T, T, her_ratio=0.5, seed=3, reward_objects=1)
+    first.extend(FakeCollector(2, T, 10).batch())
+    s = first.sample(256)
+    ag, dg = s["next", "achieved_goal"], s["desired_goal"]
+    torch.testing.assert_close(s["next", "reward"], -(dg[:, :1] - ag[:, :1]).norm(dim=-1))  # object 1's distance
+    assert not torch.allclose(s["next", "reward"], goal_reward(ag, dg))
+    assert torch.equal(s["next", "is_success"], goal_success(ag, dg, 0.04))
+    with pytest.raises(ValueError, match="reward_objects must be >= 1"):
+        HERReplayBuffer(20 * T, T, reward_objects=0)
+    many = HERReplayBuffer(20 * T, T, reward_objects=K + 1)
+    many.extend(FakeCollector(2, T, 10).batch())
+    with pytest.raises(ValueError, match=f"reward_objects={K + 1} but the stored episodes have {K} objects"):
+        many.sample(8)
+
+
 def _episode(T, shift):
     """One 1-object episode of T steps whose object ends ``shift`` metres (x) from its start."""
     pos = torch.zeros(T, 1, 2)

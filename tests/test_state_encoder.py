@@ -192,3 +192,20 @@ def test_identity_modes_fill_the_static_blocks_and_keep_the_layout():
     assert a[..., 2:, d:].sum() == 2 * 4 * 3  # one-hot attributes: three ones per object
     with pytest.raises(ValueError, match="identity"):
         StateEncoder(2, identity="colour")
+
+
+def test_visible_objects_zeroes_the_hidden_objects_in_state_and_goal():
+    pos, fac, ee = scene(b=4, k=3)
+    goal_xy = torch.rand(4, 3, 2)
+    full, part = StateEncoder(3, identity="index"), StateEncoder(3, identity="index", visible_objects=1)
+    assert full.layout == part.layout
+    for a, b in ((full.encode_state(pos, fac, ee), part.encode_state(pos, fac, ee)),
+                 (full.encode_goal(goal_xy, fac, pos), part.encode_goal(goal_xy, fac, pos))):
+        torch.testing.assert_close(b[..., :3, :], a[..., :3, :])  # background, agent and object 1 unchanged
+        assert torch.equal(b[..., 3:, :], torch.zeros_like(b[..., 3:, :]))  # objects 2 and 3: zero slots
+        assert a[..., 3:, :].abs().sum() > 0
+    none = StateEncoder(3, visible_objects=0).encode_state(pos, fac, ee)
+    assert torch.equal(none[..., 2:, :], torch.zeros_like(none[..., 2:, :]))
+    for bad in (-1, 4):
+        with pytest.raises(ValueError, match="visible_objects must be in 0..num_objects=3"):
+            StateEncoder(3, visible_objects=bad)

@@ -411,6 +411,26 @@ def test_independent_her_relabels_two_objects_apart_and_rebuilds_their_goal_slot
         Trainer({**cfg, "rl": {**cfg["rl"], "her_goal_source": "future_slots"}}, tmp_path / "img")
 
 
+def test_distractor_probe_settings_reach_the_env_encoder_and_replay(tmp_path):
+    """env.moving_order=first, encoder.visible_objects=1, rl.reward_objects=1: object 2 stays, is hidden from the
+    slots and left out of the training reward."""
+    cfg = make_cfg(frames=24, her_ratio=0.5, reward_objects=1, batch_size=256)
+    cfg["env"] = {"_target_": "blockrl.envs.FrankaPushEnv", "num_objects": 2, "render": False,
+                  "moving_objects": 1, "moving_order": "first"}
+    cfg["encoder"].update(num_objects=2, visible_objects=1)
+    tr = Trainer(cfg, tmp_path)
+    tr.buffer.extend(tr.env.rollout(tr.T, break_when_any_done=False))
+    batch = tr.sample_batch()
+    real = ~batch["her"]
+    off_goal = (batch["desired_goal"][real] - batch["achieved_goal"][real]).norm(dim=-1)  # [R, 2], real goals
+    assert (off_goal[:, 1] < 0.03).float().mean() > 0.9 and off_goal[:, 0].mean() > 0.05  # object 1 is the one to move
+    for key in ("slots", "goal_slots"):
+        assert torch.equal(batch[key][:, 3], torch.zeros_like(batch[key][:, 3]))  # object 2's slot
+        assert batch[key][:, 2].abs().sum() > 0
+    dist = (batch["desired_goal"][:, 0] - batch["next", "achieved_goal"][:, 0]).norm(dim=-1, keepdim=True)
+    torch.testing.assert_close(batch["next", "reward"], -tr.buffer.reward_scale * dist)
+
+
 def test_bc_term_clones_demonstrations_only_where_the_critic_prefers_them():
     loss, actor = _loss(bc_weight=1.0)
     b = _batch(8)

@@ -57,6 +57,8 @@ rl:
   her_goal_source: null        # null: "encoder" for encoder=state, "future_slots" (the future step's slots) for images
   her_objects: joint           # joint (ECRL, the paper): one future step for all objects; independent: each object's
                                # goal relabelled on its own (needs her_goal_source=encoder, i.e. encoder=state)
+  reward_objects: null         # null: Eq. 11 over every object; N: the training reward averages the first N objects'
+                               # distances only (a probe with env.moving_order=first; success counts every object)
   utd_ratio: 0.5               # gradient steps per env transition
   policy_delay: 2
   target_noise: 0.2

@@ -26,6 +26,10 @@ the goal render*: ``FrankaPushEnv`` renders goal images with the robot parked (`
 that EE position is the same constant in every episode, about ``(-0.22, 0, 0.48)``, the default here. Image
 encoders see that parked robot in ``goal_pixels``; the state encoder mirrors it. Pass ``goal_ee_pos=`` per
 call (or a ``goal_ee_pos`` env key through ``encode_tensordict``) for an env whose goal scenes place the robot.
+
+``visible_objects=N`` (default: all) zeroes the slots of every object after the first N, in the state and the
+goal: the policy does not see them although they are in the scene and in the reward. An ablation for measuring
+what a distractor's mere presence in the input costs a policy (README > RL that learns, 2-object probes).
 """
 from __future__ import annotations
 
@@ -58,6 +62,7 @@ class StateEncoder(nn.Module):
         table_height: float = 0.0,
         size_half_extents: Sequence[float] = tuple(SIZE_HALF_EXTENT[s] for s in SIZES),
         identity: str = "factors",
+        visible_objects: int | None = None,
     ) -> None:
         super().__init__()
         if num_objects < 1:
@@ -74,6 +79,9 @@ class StateEncoder(nn.Module):
         if len(position_center) != 3 or len(goal_ee_pos) != 3:
             raise ValueError("position_center and goal_ee_pos must be xyz triples")
         self.num_objects = num_objects
+        if visible_objects is not None and not 0 <= int(visible_objects) <= num_objects:
+            raise ValueError(f"visible_objects must be in 0..num_objects={num_objects} (or null), got {visible_objects}")
+        self.visible_objects = num_objects if visible_objects is None else int(visible_objects)
         self.factor_sizes = factor_sizes
         self.position_dims = position_dims
         self.position_scale = float(position_scale)
@@ -146,6 +154,9 @@ class StateEncoder(nn.Module):
         lead = torch.broadcast_shapes(object_pos.shape[:-2], object_factors.shape[:-2], ee_pos.shape[:-1])
         d = self._layout.slot_dim
         objects = torch.cat([self.position_block(object_pos), self.identity_blocks(object_factors)], dim=-1)
+        if self.visible_objects < k:  # hidden objects: zero slots (see the module doc)
+            visible = (torch.arange(k, device=objects.device) < self.visible_objects).to(objects.dtype)
+            objects = objects * visible[:, None]
         agent = nn.functional.pad(self.position_block(ee_pos), (0, d - self.block_dim))
         background = objects.new_zeros(*lead, 1, d)
         return torch.cat(

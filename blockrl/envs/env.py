@@ -34,6 +34,7 @@ from blockrl.envs.scene import TABLE_HALF, TabletopScene
 
 DEFAULT_HORIZON = {1: 30, 2: 50, 3: 100, 4: 150}
 CAMERA_CHOICES = tuple(FIXED_CAMERA_SPECS) + ("random:N",)
+MOVING_ORDERS = ("random", "first")
 
 
 def default_horizon(num_objects: int) -> int:
@@ -100,6 +101,8 @@ class FrankaPushEnv(EnvBase):
             goal is their start, so they are distractors to leave in place: ``num_objects=2 moving_objects=1`` is
             1-object push beside a second object (which one moves is drawn per episode). Not in the paper; a probe
             of what makes the K-object task hard, and a curriculum step towards it.
+        moving_order: ``"random"`` draws which objects move per episode; ``"first"`` always moves the first
+            ``moving_objects`` (object slot order), a probe that takes "which object is to be pushed" out of the task.
     """
 
     batch_locked = True
@@ -130,6 +133,7 @@ class FrankaPushEnv(EnvBase):
         ee_start: Sequence[float] = (-0.21, 0.0, 0.035),
         random_yaw: bool = False,
         moving_objects: int | None = None,
+        moving_order: str = "random",
         camera_sampler: dict | None = None,
         device: str | torch.device = "cpu",
     ) -> None:
@@ -145,6 +149,9 @@ class FrankaPushEnv(EnvBase):
             raise ValueError(f"moving_objects must be in 1..num_objects={self.num_objects} (or null), "
                              f"got {moving_objects}")
         self.moving_objects = self.num_objects if moving_objects is None else int(moving_objects)
+        if moving_order not in MOVING_ORDERS:
+            raise ValueError(f"moving_order={moving_order!r}; allowed values are {list(MOVING_ORDERS)}")
+        self.moving_order = moving_order
         self.image_size = int(image_size)
         self.render_pixels = bool(render)
         self.with_segmentation = bool(segmentation) and self.render_pixels
@@ -273,7 +280,9 @@ class FrankaPushEnv(EnvBase):
             goal_xy = self._spread(half)
         else:  # the goal of the objects that stay is their start; the others' goals keep clear of them
             stay = np.ones(self.num_objects, dtype=bool)
-            stay[self.rng.permutation(self.num_objects)[: self.moving_objects]] = False
+            k = self.num_objects
+            order = self.rng.permutation(k) if self.moving_order == "random" else np.arange(k)
+            stay[order[: self.moving_objects]] = False
             goal_xy = self._spread(half, fixed=stay, fixed_xy=start_xy)
         start_yaw, goal_yaw = self._yaw(), self._yaw()
         if self.num_random_cameras:

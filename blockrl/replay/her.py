@@ -121,6 +121,9 @@ class HERReplayBuffer:
             "push this one, leave that one" sub-tasks a multi-object policy has to learn, which joint relabelling
             produces only when the agent happened to leave an object alone. Needs ``goal_source="encoder"``: goal
             slots must follow per-object positions, and image slots are not tied to objects.
+        reward_objects: the training reward averages the distances of the first N objects only (None: all, as
+            Eq. 11). Not in the paper; with ``FrankaPushEnv(moving_objects=N, moving_order="first")`` it leaves the
+            distractors out of the reward, a probe of what they cost there. Success still counts every object.
         seed: seeds the sampling generator (saved and restored with :meth:`state_dict`).
     """
 
@@ -128,7 +131,7 @@ class HERReplayBuffer:
                  goal_source: str = "future_slots", goal_fn: Callable[[TensorDictBase], torch.Tensor] | None = None,
                  keys: Sequence = DEFAULT_KEYS, seed: int = 0, device: str | torch.device = "cpu",
                  reward_scale: float = 1.0, moved_fraction: float = 0.0, moved_threshold: float = 0.02,
-                 her_objects: str = "joint") -> None:
+                 her_objects: str = "joint", reward_objects: int | None = None) -> None:
         if not 0.0 <= her_ratio <= 1.0:
             raise ValueError(f"her_ratio must be in [0, 1], got {her_ratio}")
         if not 0.0 <= moved_fraction < 1.0:
@@ -143,6 +146,9 @@ class HERReplayBuffer:
             raise ValueError("her_objects='independent' needs goal_source='encoder' (goal slots computed from "
                              "per-object positions, as encoder=state does); the future step's slots of an image "
                              "encoder cannot be split by object")
+        if reward_objects is not None and int(reward_objects) < 1:
+            raise ValueError(f"reward_objects must be >= 1 (or None for all objects), got {reward_objects}")
+        self.reward_objects = None if reward_objects is None else int(reward_objects)
         if max_episode_steps < 1 or capacity < max_episode_steps:
             raise ValueError(f"capacity ({capacity}) must hold at least one episode of {max_episode_steps} steps")
         self.T = int(max_episode_steps)
@@ -255,7 +261,10 @@ class HERReplayBuffer:
                 goal_slots[rows] = self.goal_fn(sample[rows]).to(goal_slots.dtype)
                 sample.set("goal_slots", goal_slots)
         achieved = sample.get(("next", "achieved_goal"))
-        reward = goal_reward(achieved, desired) * self.reward_scale
+        n = self.reward_objects or k
+        if n > k:
+            raise ValueError(f"reward_objects={n} but the stored episodes have {k} objects")
+        reward = goal_reward(achieved[..., :n, :], desired[..., :n, :]) * self.reward_scale
         sample.set(("next", "reward"), reward.to(sample.get(("next", "reward")).dtype).reshape(
             sample.get(("next", "reward")).shape))
         succ = sample.get(("next", "is_success"))

@@ -366,7 +366,8 @@ class Trainer:
                                    success_radius=self.radius, goal_source=goal_source, goal_fn=goal_fn, keys=keys,
                                    reward_scale=float(rl.get("reward_scale", 1.0)), device=self.device,
                                    moved_fraction=float(rl.get("moved_fraction") or 0.0),
-                                   her_objects=str(rl.get("her_objects") or "joint"))
+                                   her_objects=str(rl.get("her_objects") or "joint"),
+                                   reward_objects=rl.get("reward_objects"))
         buffer_size = int(per_objects(rl["buffer_size"], self.num_objects, "rl.buffer_size"))
         self.buffer = buffer(max(buffer_size, self.T), seed=self.seed)
         demo_eps = int(rl.get("demo_episodes") or 0)

@@ -10,3 +10,4 @@ goal_ee_pos: [-0.2228, 0.0, 0.4837]  # agent in the goal slots: the parked robot
 table_height: 0.0            # table top is z = 0 in FrankaPushEnv; used for goal heights only when object_pos is not given
 identity: index              # non-position blocks: index (object i's one-hot tag, constant), factors (one-hot
                              # attributes), none (zeros); see blockrl/encoders/state.py for why index
+visible_objects: null        # objects the policy sees (the first N; the rest are zero slots); null: all

@@ -33,6 +33,7 @@ horizon: null                      # null: 30/50/100/150 steps for 1/2/3/4 objec
 terminate_on_success: false
 ee_start: [-0.21, 0.0, 0.035]
 moving_objects: null              # objects whose goal is away from their start (null: all); the rest stay put
+moving_order: random              # which objects move: random (drawn per episode) | first (the first ones)
 random_yaw: false
 camera_sampler:                    # HemisphereSampler for cameras=random:N
   target: [-0.1, 0.0, 0.02]        # framed as franka3d's hemisphere (the encoders' training views)
