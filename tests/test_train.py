@@ -429,6 +429,8 @@ def test_distractor_probe_settings_reach_the_env_encoder_and_replay(tmp_path):
         assert batch[key][:, 2].abs().sum() > 0
     dist = (batch["desired_goal"][:, 0] - batch["next", "achieved_goal"][:, 0]).norm(dim=-1, keepdim=True)
     torch.testing.assert_close(batch["next", "reward"], -tr.buffer.reward_scale * dist)
+    with pytest.raises(ValueError, match="rl.reward_objects=3 but env.num_objects=2"):
+        Trainer({**cfg, "rl": {**cfg["rl"], "reward_objects": 3}}, tmp_path / "too_many")
 
 
 def test_bc_term_clones_demonstrations_only_where_the_critic_prefers_them():

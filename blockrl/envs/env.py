@@ -279,8 +279,8 @@ class FrankaPushEnv(EnvBase):
         if self.moving_objects == self.num_objects:
             goal_xy = self._spread(half)
         else:  # the goal of the objects that stay is their start; the others' goals keep clear of them
-            stay = np.ones(self.num_objects, dtype=bool)
             k = self.num_objects
+            stay = np.ones(k, dtype=bool)
             order = self.rng.permutation(k) if self.moving_order == "random" else np.arange(k)
             stay[order[: self.moving_objects]] = False
             goal_xy = self._spread(half, fixed=stay, fixed_xy=start_xy)

@@ -362,6 +362,8 @@ class Trainer:
             keys += ["object_pos", "object_factors"]
             enc = self.encoder
             goal_fn = lambda s: enc.encode_goal(s["desired_goal"], s["object_factors"], s["object_pos"])  # noqa: E731
+        if (rl.get("reward_objects") or 0) > self.num_objects:  # fail at start-up, not at the first sample
+            raise ValueError(f"rl.reward_objects={rl['reward_objects']} but env.num_objects={self.num_objects}")
         buffer = functools.partial(HERReplayBuffer, max_episode_steps=self.T, her_ratio=float(rl["her_ratio"]),
                                    success_radius=self.radius, goal_source=goal_source, goal_fn=goal_fn, keys=keys,
                                    reward_scale=float(rl.get("reward_scale", 1.0)), device=self.device,
