@@ -115,6 +115,7 @@ def test_input_sensitivity_of_a_linear_actor_matches_its_weights():
     assert out["actor/sens_obj"] == pytest.approx(3 * 2.0 / 2)
     assert out["actor/sens_obj_goal"] == pytest.approx(3 * 0.5 / 2)
     assert out["actor/sens_agent"] == pytest.approx(3 * 3.0)
+    assert out["actor/sens_obj_1"] == pytest.approx(3 * 2.0) and out["actor/sens_obj_2"] == pytest.approx(0.0)
     assert not obs["slots"].requires_grad  # the caller's tensors are left alone
 
 

@@ -17,6 +17,8 @@ corner and never touches anything again. These numbers show which of the two is 
   moves with its inputs, ``sum_i |d a_i / d x|`` over the (normalised) position blocks of the current object
   slots, of the goal object slots, and over the whole current agent slot (mean per slot and state). A pusher has
   to follow where the object is: BT runs that never learned had ``sens_obj`` 0.13 where a learned EIT run had 5.1.
+  With several objects, ``actor/sens_obj_<i>`` gives it per object slot ``i`` (1-based; position blocks of the
+  current slot), so a run beside a distractor shows whether the actor follows the object it has to push.
 
 The critic's TD error (``critic/td_error``, mean |Q - target| over the iteration's updates) is logged by the
 trainer from ``TD3Loss.value_loss``.
@@ -100,6 +102,9 @@ def input_sensitivity(actor, obs: TensorDictBase) -> dict:
         db = layout.block_dim
         dims = [b * db + j for b in layout.position_blocks for j in range(db)]
     per_slot = lambda sens, idx, cols: sens[..., list(idx), :][..., cols].sum(-1).mean().item() if idx else float("nan")
-    return {"actor/sens_obj": per_slot(sens_s, layout.objects, dims),
-            "actor/sens_obj_goal": per_slot(sens_g, layout.objects, dims),
-            "actor/sens_agent": per_slot(sens_s, layout.agent, list(range(layout.slot_dim)))}
+    out = {"actor/sens_obj": per_slot(sens_s, layout.objects, dims),
+           "actor/sens_obj_goal": per_slot(sens_g, layout.objects, dims),
+           "actor/sens_agent": per_slot(sens_s, layout.agent, list(range(layout.slot_dim)))}
+    if len(layout.objects) > 1:  # which object the actor follows (e.g. the one to push, not a distractor)
+        out.update({f"actor/sens_obj_{i + 1}": per_slot(sens_s, (slot,), dims) for i, slot in enumerate(layout.objects)})
+    return out
