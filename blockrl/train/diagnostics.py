@@ -106,5 +106,6 @@ def input_sensitivity(actor, obs: TensorDictBase) -> dict:
            "actor/sens_obj_goal": per_slot(sens_g, layout.objects, dims),
            "actor/sens_agent": per_slot(sens_s, layout.agent, list(range(layout.slot_dim)))}
     if len(layout.objects) > 1:  # which object the actor follows (e.g. the one to push, not a distractor)
-        out.update({f"actor/sens_obj_{i + 1}": per_slot(sens_s, (slot,), dims) for i, slot in enumerate(layout.objects)})
+        out.update({f"actor/sens_obj_{i + 1}": per_slot(sens_s, (slot,), dims)
+                    for i, slot in enumerate(layout.objects)})
     return out
