@@ -17,6 +17,7 @@ import blockrl  # noqa: F401  (MUJOCO_GL, import order)
 import numpy as np
 import torch
 
+from blockrl.utils.logging import library_logs_to_stderr
 from blockrl.utils.machine import machine_info
 
 
@@ -55,6 +56,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=200)
     p.add_argument("--skip-parallel", action="store_true")
     args = p.parse_args()
+    library_logs_to_stderr()  # stdout carries the one JSON object only
     torch.set_num_threads(1)
     from torchrl.envs import ParallelEnv, SerialEnv
 

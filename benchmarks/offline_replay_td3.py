@@ -25,6 +25,7 @@ import torch
 from blockrl.policies.factory import BT_CRITICS, POLICIES
 from blockrl.train.train import Trainer
 from blockrl.utils.io import load_checkpoint
+from blockrl.utils.logging import library_logs_to_stderr
 from blockrl.utils.machine import machine_info
 
 SIZE_KEYS = ("embed_dim", "num_heads", "mlp_hidden", "head_layers")
@@ -54,6 +55,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
+    library_logs_to_stderr()  # stdout carries the one JSON object only
     if args.updates < 1 or args.eval_every < 1:
         ap.error("--updates and --eval-every must be >= 1")
     torch.set_num_threads(args.threads)

@@ -30,6 +30,7 @@ import warnings
 import blockrl  # noqa: F401  (MUJOCO_GL, import order)
 import torch
 
+from blockrl.utils.logging import library_logs_to_stderr
 from blockrl.utils.machine import machine_info
 
 
@@ -210,6 +211,7 @@ def main() -> None:
     ap.add_argument("--skip-collection", action="store_true")
     ap.add_argument("--policies", default="mlp,eit,bt")
     args = ap.parse_args()
+    library_logs_to_stderr()  # stdout carries the one JSON object only
     torch.set_num_threads(args.threads)
     warnings.simplefilter("ignore")
     out = {"benchmark": "rl_throughput", "machine": machine_info(), "batch_size": args.batch_size,

@@ -114,3 +114,13 @@ def test_machine_info_reads_the_model_and_the_extensions_that_set_matmul_speed()
     info = machine_info()
     assert info["cpu_count"] == os.cpu_count() and info["torch"] == torch.__version__
     json.dumps(info)  # goes into benchmark JSON and metrics.json as is
+
+
+def test_library_logs_to_stderr_keeps_stdout_for_the_json():
+    """TorchRL's INFO lines must reach stderr, not the stdout a benchmark's JSON is read from."""
+    code = ("import logging; from blockrl.utils.logging import library_logs_to_stderr; library_logs_to_stderr(); "
+            "logging.getLogger('torchrl').info('storage initialised'); print('{}')")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "{}"
+    assert "storage initialised" in res.stderr

@@ -2,7 +2,10 @@
 from __future__ import annotations
 
 import csv
+import importlib
+import logging
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -76,3 +79,16 @@ def _scalar(v: Any) -> Any:
     if hasattr(v, "item"):
         return v.item()
     return v
+
+
+def library_logs_to_stderr(names: tuple[str, ...] = ("torchrl",)) -> None:
+    """Point these libraries' stdout log handlers at stderr (importing them first, which creates the handlers).
+
+    TorchRL logs INFO lines (a replay storage's shape, ...) on stdout; a benchmark must print nothing there but its
+    one JSON object, so ``benchmark.py | python -c 'json.load(sys.stdin)'`` works.
+    """
+    for name in names:
+        importlib.import_module(name)
+        for handler in logging.getLogger(name).handlers:
+            if isinstance(handler, logging.StreamHandler) and handler.stream is sys.stdout:
+                handler.setStream(sys.stderr)
