@@ -324,3 +324,29 @@ def test_independent_relabelling_needs_goals_from_positions():
         HERReplayBuffer(100, 5, her_objects="independent")
     with pytest.raises(ValueError, match="her_objects must be one of"):
         HERReplayBuffer(100, 5, her_objects="per_goal")
+
+
+def test_relabel_objects_gives_hindsight_goals_to_the_first_objects_only():
+    T = 6
+    buf = HERReplayBuffer(40 * T, T, her_ratio=1.0, goal_source="encoder", goal_fn=_goal_slots_from_positions,
+                          relabel_objects=1, seed=2)
+    col = FakeCollector(3, T, 8, seed=2)
+    for _ in range(6):
+        buf.extend(col.batch())
+    s = buf.sample(512)
+    real = buf.storage[s["episode"], s["step"]].get("desired_goal")
+    future = buf.storage[s["episode"], s["object_goal_step"][:, 0]].get(("next", "achieved_goal"))
+    assert torch.equal(s["desired_goal"][:, 1:], real[:, 1:])  # object 2 keeps the episode's goal in every row
+    assert torch.equal(s["desired_goal"][:, 0], future[:, 0])  # object 1's comes from its future step
+    assert (s["object_goal_step"][:, 1] == s["step"]).all() and s["her"].all()
+    assert torch.equal(s["goal_slots"][:, :K, :2], s["desired_goal"])
+    assert torch.allclose(s["next", "reward"], goal_reward(s["next", "achieved_goal"], s["desired_goal"]))
+    with pytest.raises(ValueError, match="relabel_objects must be >= 1"):
+        HERReplayBuffer(100, 5, goal_source="encoder", goal_fn=_goal_slots_from_positions, relabel_objects=0)
+    with pytest.raises(ValueError, match="relabel_objects needs goal_source='encoder'"):
+        HERReplayBuffer(100, 5, relabel_objects=1)
+    many = HERReplayBuffer(40 * T, T, goal_source="encoder", goal_fn=_goal_slots_from_positions,
+                           relabel_objects=K + 1)
+    many.extend(FakeCollector(3, T, 8).batch())
+    with pytest.raises(ValueError, match=f"relabel_objects={K + 1} but the stored episodes have {K} objects"):
+        many.sample(8)

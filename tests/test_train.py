@@ -431,6 +431,9 @@ def test_distractor_probe_settings_reach_the_env_encoder_and_replay(tmp_path):
     torch.testing.assert_close(batch["next", "reward"], -tr.buffer.reward_scale * dist)
     with pytest.raises(ValueError, match="rl.reward_objects=3 but env.num_objects=2"):
         Trainer({**cfg, "rl": {**cfg["rl"], "reward_objects": 3}}, tmp_path / "too_many")
+    with pytest.raises(ValueError, match="rl.her_relabel_objects=3 but env.num_objects=2"):
+        Trainer({**cfg, "rl": {**cfg["rl"], "her_relabel_objects": 3}}, tmp_path / "too_many_relabelled")
+    assert Trainer({**cfg, "rl": {**cfg["rl"], "her_relabel_objects": 1}}, tmp_path / "first").buffer.relabel_objects == 1
 
 
 def test_bc_term_clones_demonstrations_only_where_the_critic_prefers_them():

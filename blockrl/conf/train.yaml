@@ -59,6 +59,8 @@ rl:
                                # goal relabelled on its own (needs her_goal_source=encoder, i.e. encoder=state)
   reward_objects: null         # null: Eq. 11 over every object; N: the training reward averages the first N objects'
                                # distances only (a probe with env.moving_order=first; success counts every object)
+  her_relabel_objects: null    # null: HER relabels every object's goal; N: only the first N objects' (the rest keep
+                               # the episode's goal; a probe with env.moving_order=first; needs encoder=state)
   utd_ratio: 0.5               # gradient steps per env transition
   policy_delay: 2
   target_noise: 0.2

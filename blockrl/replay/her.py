@@ -124,6 +124,11 @@ class HERReplayBuffer:
         reward_objects: the training reward averages the distances of the first N objects only (None: all, as
             Eq. 11). Not in the paper; with ``FrankaPushEnv(moving_objects=N, moving_order="first")`` it leaves the
             distractors out of the reward, a probe of what they cost there. Success still counts every object.
+        relabel_objects: hindsight goals for the first N objects only; the others keep the episode's goal (None:
+            every object). Not in the paper: with ``FrankaPushEnv(moving_objects=N, moving_order="first")`` the
+            distractors then keep their real goal (where they started) in relabelled rows too, where joint
+            relabelling would ask, after a bump, to push a distractor to where it was bumped. A probe of what those
+            hindsight rows cost. Needs ``goal_source="encoder"``, as ``her_objects="independent"`` does.
         seed: seeds the sampling generator (saved and restored with :meth:`state_dict`).
     """
 
@@ -131,7 +136,8 @@ class HERReplayBuffer:
                  goal_source: str = "future_slots", goal_fn: Callable[[TensorDictBase], torch.Tensor] | None = None,
                  keys: Sequence = DEFAULT_KEYS, seed: int = 0, device: str | torch.device = "cpu",
                  reward_scale: float = 1.0, moved_fraction: float = 0.0, moved_threshold: float = 0.02,
-                 her_objects: str = "joint", reward_objects: int | None = None) -> None:
+                 her_objects: str = "joint", reward_objects: int | None = None,
+                 relabel_objects: int | None = None) -> None:
         if not 0.0 <= her_ratio <= 1.0:
             raise ValueError(f"her_ratio must be in [0, 1], got {her_ratio}")
         if not 0.0 <= moved_fraction < 1.0:
@@ -149,6 +155,12 @@ class HERReplayBuffer:
         if reward_objects is not None and int(reward_objects) < 1:
             raise ValueError(f"reward_objects must be >= 1 (or None for all objects), got {reward_objects}")
         self.reward_objects = None if reward_objects is None else int(reward_objects)
+        if relabel_objects is not None and int(relabel_objects) < 1:
+            raise ValueError(f"relabel_objects must be >= 1 (or None for all objects), got {relabel_objects}")
+        if relabel_objects is not None and goal_source != "encoder":
+            raise ValueError("relabel_objects needs goal_source='encoder' (goal slots computed from per-object "
+                             "positions, as encoder=state does); an image encoder's future slots cannot be split")
+        self.relabel_objects = None if relabel_objects is None else int(relabel_objects)
         if max_episode_steps < 1 or capacity < max_episode_steps:
             raise ValueError(f"capacity ({capacity}) must hold at least one episode of {max_episode_steps} steps")
         self.T = int(max_episode_steps)
@@ -236,6 +248,11 @@ class HERReplayBuffer:
         else:
             relabel = torch.rand(batch_size, k, generator=g) < self.her_ratio
             u = torch.rand(batch_size, k, generator=g)
+        if self.relabel_objects is not None:
+            if self.relabel_objects > k:
+                raise ValueError(f"relabel_objects={self.relabel_objects} but the stored episodes have {k} objects")
+            relabel = relabel.clone()
+            relabel[:, self.relabel_objects:] = False  # the rest keep the episode's goal
         # future strategy: t' uniform in [t, L-1], per object
         future = t[:, None] + (u * (lengths - t)[:, None]).long().clamp_max((lengths - 1 - t)[:, None])
         goal_t = torch.where(relabel, future, t[:, None])  # [B, K]
@@ -246,7 +263,8 @@ class HERReplayBuffer:
             if self.her_objects == "joint":
                 future_keys = [("next", "achieved_goal")] + [("next", "slots")] * (self.goal_source == "future_slots")
                 fut = self._stored(future_keys)[ep[rows], goal_t[rows, 0]]
-                desired[rows] = fut.get(("next", "achieved_goal")).to(desired.dtype)
+                ach = fut.get(("next", "achieved_goal")).to(desired.dtype)
+                desired[rows] = torch.where(relabel[rows, :, None], ach, desired[rows])
                 if self.goal_source == "future_slots":
                     goal_slots = sample.get("goal_slots")
                     goal_slots[rows] = fut.get(("next", "slots")).to(goal_slots.dtype)

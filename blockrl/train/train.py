@@ -362,14 +362,16 @@ class Trainer:
             keys += ["object_pos", "object_factors"]
             enc = self.encoder
             goal_fn = lambda s: enc.encode_goal(s["desired_goal"], s["object_factors"], s["object_pos"])  # noqa: E731
-        if (rl.get("reward_objects") or 0) > self.num_objects:  # fail at start-up, not at the first sample
-            raise ValueError(f"rl.reward_objects={rl['reward_objects']} but env.num_objects={self.num_objects}")
+        for key in ("reward_objects", "her_relabel_objects"):  # fail at start-up, not at the first sample
+            if (rl.get(key) or 0) > self.num_objects:
+                raise ValueError(f"rl.{key}={rl[key]} but env.num_objects={self.num_objects}")
         buffer = functools.partial(HERReplayBuffer, max_episode_steps=self.T, her_ratio=float(rl["her_ratio"]),
                                    success_radius=self.radius, goal_source=goal_source, goal_fn=goal_fn, keys=keys,
                                    reward_scale=float(rl.get("reward_scale", 1.0)), device=self.device,
                                    moved_fraction=float(rl.get("moved_fraction") or 0.0),
                                    her_objects=str(rl.get("her_objects") or "joint"),
-                                   reward_objects=rl.get("reward_objects"))
+                                   reward_objects=rl.get("reward_objects"),
+                                   relabel_objects=rl.get("her_relabel_objects"))
         buffer_size = int(per_objects(rl["buffer_size"], self.num_objects, "rl.buffer_size"))
         self.buffer = buffer(max(buffer_size, self.T), seed=self.seed)
         demo_eps = int(rl.get("demo_episodes") or 0)
