@@ -27,7 +27,6 @@ import sys
 import time
 from pathlib import Path
 
-from blockrl.utils.logging import library_logs_to_stderr
 from blockrl.utils.machine import machine_info
 
 
@@ -108,7 +107,6 @@ def main() -> None:
                     help="launch nothing: print the JSON of the runs already in --out (e.g. ones still going)")
     ap.add_argument("overrides", nargs="*", help="extra blockrl-train overrides, e.g. rl.batch_size=256")
     args = ap.parse_args()
-    library_logs_to_stderr()  # stdout carries the one JSON object only
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     tasks = parse_tasks(args.tasks)

@@ -30,7 +30,6 @@ import torch.nn.functional as F
 import blockrl.policies.common as policy_common
 from blockrl.policies.bench import SCALES
 from blockrl.train.pretrain import cpu_has_fast_bf16
-from blockrl.utils.logging import library_logs_to_stderr
 from blockrl.utils.machine import machine_info
 
 
@@ -115,7 +114,6 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5, help="timed blocks; the minimum is reported")
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
-    library_logs_to_stderr()  # stdout carries the one JSON object only
     torch.set_num_threads(args.threads)
     warnings.simplefilter("ignore")
     out = {"benchmark": "rl_update_levers", "machine": machine_info(), "batch_size": args.batch_size,
