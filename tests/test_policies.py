@@ -97,6 +97,58 @@ def test_background_is_ignored(name):
     assert not torch.allclose(net(s3, g), out)
 
 
+@pytest.mark.parametrize("name", ["eit", "bt", "mlp"])
+def test_actor_and_critic_objects_hide_the_later_object_slots_from_one_network(name):
+    """policy.actor_objects / critic_objects=N: that network ignores object slots after the first N (state and
+    goal), the other network of the pair still reads them, and TD3Loss (vmapped twins included) runs on it."""
+    torch.manual_seed(0)
+    first, rest = LAYOUT.objects[:1], list(LAYOUT.objects[1:])
+    for side in ("actor", "critic"):
+        f = get_policy(name, **{**({"mlp_hidden": 32, "num_layers": 2} if name == "mlp" else SMALL),
+                                f"{side}_objects": 1})
+        actor, critic = f.build_net(LAYOUT, critic=False), f.build_net(LAYOUT, critic=True)
+        s, g, a = slots(4), slots(4, seed=1), torch.rand(4, 3) * 2 - 1
+        s2, g2 = s.clone(), g.clone()
+        s2[..., rest, :] += 3.0
+        g2[..., rest, :] -= 2.0
+        s3 = s.clone()
+        s3[..., first, :] += 1.0
+        blind, seeing = (actor, critic) if side == "actor" else (critic, actor)
+        args = (lambda net, x, y: (x, y, a) if net.critic else (x, y))
+        torch.testing.assert_close(blind(*args(blind, s2, g2)), blind(*args(blind, s, g)))
+        assert not torch.allclose(blind(*args(blind, s3, g)), blind(*args(blind, s, g)))
+        assert not torch.allclose(seeing(*args(seeing, s2, g2)), seeing(*args(seeing, s, g)))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            out = make_td3_loss(f, LAYOUT)(random_batch(LAYOUT, 8))
+        assert torch.isfinite(out["loss_actor"]) and torch.isfinite(out["loss_qvalue"])
+    with pytest.raises(ValueError, match=f"policy.critic_objects={K + 1}, but the layout has {K} object slots"):
+        get_policy(name, critic_objects=K + 1).make_critic(LAYOUT)
+
+
+def test_mlp_per_object_critic_is_additive_over_objects_and_order_free():
+    """policy.critic_form=per_object: the value is a mean of one term per object, so changing two objects moves
+    it by the sum of what each change does alone, and a joint permutation of objects and goals leaves it as is."""
+    torch.manual_seed(0)
+    f = get_policy("mlp", mlp_hidden=32, num_layers=2, critic_form="per_object")
+    critic, actor = f.build_net(LAYOUT, critic=True), f.build_net(LAYOUT, critic=False)
+    s, g, a = slots(6), slots(6, seed=1), torch.rand(6, 3) * 2 - 1
+    o2, o3 = LAYOUT.objects[1], LAYOUT.objects[2]
+    s2, s3, s23 = s.clone(), s.clone(), s.clone()
+    s2[:, o2] += 1.5
+    s3[:, o3] -= 2.0
+    s23[:, o2] += 1.5
+    s23[:, o3] -= 2.0
+    q = lambda x, y=g: critic(x, y, a)
+    torch.testing.assert_close(q(s23) - q(s2) - q(s3) + q(s), torch.zeros(6, 1), atol=1e-5, rtol=0)
+    assert not torch.allclose(q(s2), q(s))
+    perm = [2, 0, 1]
+    torch.testing.assert_close(q(permute_objects(s, perm), permute_objects(g, perm)), q(s), atol=1e-5, rtol=1e-5)
+    assert actor(s, g).shape == (6, 3)  # the actor stays the flat MLP
+    with pytest.raises(ValueError, match="policy.critic_form='sum' is not allowed"):
+        get_policy("mlp", critic_form="sum").make_critic(LAYOUT)
+
+
 def test_bt_action_encoder_options():
     """policy.action_encoder: the paper's linear action token, or EIT's action MLP; both permutation invariant."""
     torch.manual_seed(0)

@@ -163,6 +163,26 @@ class SlotNet(nn.Module):
         self.critic = critic
         self.agent_idx = tuple(layout.agent)
         self.object_idx = tuple(layout.objects)
+        self.hidden_idx: tuple[int, ...] = ()
+
+    def see_objects(self, n: int | None) -> "SlotNet":
+        """See only the first ``n`` object slots (``None``: all); the others, state and goal, read as zeros.
+
+        A probe (``policy.actor_objects`` / ``policy.critic_objects``): hides a distractor from one network of
+        the pair while the other sees it. Applied after the slot normaliser, so a hidden slot is a constant input.
+        """
+        k = len(self.object_idx)
+        if n is not None and not 0 <= int(n) <= k:
+            raise ValueError(f"the policy can see 0..{k} object slots (or all: null), got {n}")
+        self.hidden_idx = () if n is None else self.object_idx[int(n):]
+        return self
+
+    def hide(self, slots: torch.Tensor) -> torch.Tensor:
+        if not self.hidden_idx:
+            return slots
+        idx = torch.arange(slots.shape[-2], device=slots.device)
+        hidden = (idx[:, None] == torch.tensor(self.hidden_idx, device=slots.device)).any(-1)
+        return slots.masked_fill(hidden[:, None], 0.0)
 
     def agents(self, slots: torch.Tensor) -> torch.Tensor:
         return select_slots(slots, self.agent_idx)
@@ -182,7 +202,7 @@ class SlotNet(nn.Module):
                 raise ValueError("the critic needs an action")
             check_action(action, self.action_dim)
             action = action.expand(*lead, self.action_dim).reshape(-1, self.action_dim)
-        out = self._forward(slots, goal_slots, action)
+        out = self._forward(self.hide(slots), self.hide(goal_slots), action)
         if not self.critic:
             out = torch.tanh(out)
         return out.reshape(*lead, out.shape[-1])

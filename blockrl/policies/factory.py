@@ -22,6 +22,9 @@ from blockrl.policies.matching import MATCHERS
 from blockrl.policies.mlp import MLPNet
 
 
+FACTORY_ONLY = ("action_dim", "deactivate_vmap", "actor_objects", "critic_objects")  # fields no network takes
+
+
 @dataclass
 class PolicyFactory:
     """Base: builds actor and critic networks for a layout. Subclasses set ``net_cls`` and their sizes."""
@@ -29,15 +32,24 @@ class PolicyFactory:
     action_dim: int = 3
     # Recommended for TD3Loss: vmap over SDPA has no batching rule, so a Python loop over the twins is faster.
     deactivate_vmap: bool = True
+    # Probes, not in the paper: how many object slots the actor / the critic sees (null: all; see SlotNet.see_objects).
+    actor_objects: int | None = None
+    critic_objects: int | None = None
 
     net_cls = None
     name = "base"
 
     def net_kwargs(self) -> dict:
-        return {k: v for k, v in asdict(self).items() if k not in ("action_dim", "deactivate_vmap")}
+        return {k: v for k, v in asdict(self).items() if k not in FACTORY_ONLY}
 
     def build_net(self, layout: SlotLayout, critic: bool) -> nn.Module:
-        return self.net_cls(layout, action_dim=self.action_dim, critic=critic, **self.net_kwargs())
+        net = self.net_cls(layout, action_dim=self.action_dim, critic=critic, **self.net_kwargs())
+        key = "critic_objects" if critic else "actor_objects"
+        n = getattr(self, key)
+        if n is not None and not 0 <= n <= len(layout.objects):
+            raise ValueError(f"policy.{key}={n}, but the layout has {len(layout.objects)} object slots (use 0.."
+                             f"{len(layout.objects)} or null)")
+        return net.see_objects(n)
 
     def make_actor(self, layout: SlotLayout) -> TensorDictModule:
         return TensorDictModule(self.build_net(layout, critic=False), in_keys=[SLOTS_KEY, GOAL_SLOTS_KEY], out_keys=[ACTION_KEY])
@@ -109,6 +121,7 @@ class MLPPolicy(PolicyFactory):
 
     mlp_hidden: int = 256
     num_layers: int = 3
+    critic_form: str = "flat"  # flat: one MLP over every slot; per_object: a mean of per-object terms (MLPNet)
     deactivate_vmap: bool = False  # plain MLPs vmap well
 
     net_cls = MLPNet

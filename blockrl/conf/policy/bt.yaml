@@ -16,3 +16,5 @@ critic: bt              # the critic network: bt (the paper) | eit (EIT's critic
 slot_tokens: all
 matcher: auto
 deactivate_vmap: true
+actor_objects: null    # probe: object slots the actor sees (the first N; null: all). Not in the paper
+critic_objects: null   # probe: object slots the critic sees (the first N; null: all). Not in the paper

@@ -7,3 +7,5 @@ num_heads: ${scale.policy.num_heads}
 mlp_hidden: ${scale.policy.mlp_hidden}
 head_layers: ${scale.policy.head_layers}
 deactivate_vmap: true  # recommended TD3Loss(deactivate_vmap=...) for this policy
+actor_objects: null    # probe: object slots the actor sees (the first N; null: all). Not in the paper
+critic_objects: null   # probe: object slots the critic sees (the first N; null: all). Not in the paper

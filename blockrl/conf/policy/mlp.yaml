@@ -4,3 +4,6 @@ action_dim: 3
 mlp_hidden: ${scale.policy.flat_mlp_hidden}
 num_layers: ${scale.policy.head_layers}
 deactivate_vmap: false
+actor_objects: null    # probe: object slots the actor sees (the first N; null: all). Not in the paper
+critic_objects: null   # probe: object slots the critic sees (the first N; null: all). Not in the paper
+critic_form: flat      # flat (one MLP over all slots) | per_object (mean of one MLP per object; a probe, README)
