@@ -157,3 +157,44 @@ def test_device_setting_is_checked():
             resolve_device("cuda")
     with pytest.raises(ValueError, match="not a device"):
         resolve_device("gpu0")
+
+
+def test_relocate_away_keeps_clear_of_every_reference_point_inside_the_box():
+    from blockrl.train.diagnostics import relocate_away
+
+    gen = torch.Generator().manual_seed(0)
+    ref = torch.rand(64, 3, 2, generator=gen) * torch.tensor([0.3, 0.4]) - torch.tensor([0.15, 0.2])
+    xy = relocate_away(ref, (-0.15, -0.2), (0.15, 0.2), 0.08, gen)
+    assert xy.shape == (64, 2)
+    assert ((xy[:, None] - ref).norm(dim=-1) >= 0.08).all()
+    assert (xy >= torch.tensor([-0.15, -0.2])).all() and (xy <= torch.tensor([0.15, 0.2])).all()
+
+
+def test_critic_nuisance_is_zero_for_a_critic_blind_to_the_object_and_not_for_one_that_reads_it():
+    from torchrl.objectives import ValueEstimators
+
+    from blockrl.encoders.state import StateEncoder
+    from blockrl.policies import get_policy
+    from blockrl.train.diagnostics import critic_nuisance
+    from blockrl.train.train import TD3HERLoss
+
+    enc = StateEncoder(2, identity="index")
+    gen = torch.Generator().manual_seed(0)
+    pos = torch.rand(32, 2, 3, generator=gen) * 0.3 - 0.15
+    fac = torch.zeros(32, 2, 3, dtype=torch.long)
+    obs = TensorDict({"slots": enc.encode_state(pos, fac, torch.rand(32, 3, generator=gen) * 0.3 - 0.15),
+                      "goal_slots": enc.encode_goal(pos[..., :2] + 0.05, fac, pos)}, [32])
+    to_xy, from_xy = (lambda m: m * enc.position_scale), (lambda x: x / enc.position_scale)
+    out = {}
+    for critic_objects in (1, None):
+        torch.manual_seed(0)
+        f = get_policy("mlp", mlp_hidden=32, num_layers=2, critic_objects=critic_objects)
+        loss = TD3HERLoss(f.make_actor(enc.layout), f.make_critic(enc.layout), bounds=(-1.0, 1.0), action_l2=0.0,
+                          deactivate_vmap=True)
+        loss.make_value_estimator(ValueEstimators.TD0, gamma=0.98)
+        out[critic_objects] = critic_nuisance(loss, obs, enc.layout.objects[1], to_xy, from_xy, (-0.15, -0.2),
+                                              (0.15, 0.2), clearance=0.02, relocations=4, generator=gen)
+    assert out[1]["q_std_relocated"] == pytest.approx(0.0, abs=1e-6)
+    assert out[1]["grad_cos_mean"] == pytest.approx(1.0, abs=1e-5)
+    assert out[None]["q_std_relocated"] > 1e-3 and out[None]["grad_cos_mean"] < 1.0
+    assert out[1]["q_std_actions"] > 0 and out[None]["q_std_states"] > 0

@@ -109,3 +109,69 @@ def input_sensitivity(actor, obs: TensorDictBase) -> dict:
         out.update({f"actor/sens_obj_{i + 1}": per_slot(sens_s, (slot,), dims)
                     for i, slot in enumerate(layout.objects)})
     return out
+
+
+def relocate_away(ref_xy: torch.Tensor, low, high, clearance: float, generator: torch.Generator | None = None,
+                  tries: int = 100) -> torch.Tensor:
+    """``[B, 2]`` xy drawn uniformly in the box ``low``..``high``, each at least ``clearance`` from every point
+    ``ref_xy [B, P, 2]`` of its row (resampled up to ``tries`` times; rows that never clear keep the last draw)."""
+    low_t, high_t = torch.as_tensor(low, dtype=torch.float32), torch.as_tensor(high, dtype=torch.float32)
+    draw = lambda n: low_t + (high_t - low_t) * torch.rand(n, 2, generator=generator)
+    xy = draw(ref_xy.shape[0])
+    for _ in range(tries):
+        bad = ((xy[:, None] - ref_xy).norm(dim=-1) < clearance).any(-1)
+        if not bad.any():
+            break
+        xy[bad] = draw(int(bad.sum()))
+    return xy
+
+
+def critic_nuisance(loss, obs: TensorDictBase, object_slot: int, to_slot_xy, from_slot_xy, low, high,
+                    clearance: float = 0.1, relocations: int = 8, random_actions: int = 16, normalizer=None,
+                    generator: torch.Generator | None = None) -> dict:
+    """How much the first critic moves with an object it should not care about.
+
+    ``object_slot`` (state and goal slot together, the object left at its goal) is moved to ``relocations``
+    random places in the box ``low``..``high`` at least ``clearance`` metres from the agent and every other
+    object and goal, and the critic is read at the actor's own action. ``to_slot_xy`` / ``from_slot_xy`` map
+    metres to the slot's position coordinates (xy, the first two of the position block) and back. Returns the
+    mean over states of Q's std over those relocations (``q_std_relocated``) beside its std over random actions
+    (``q_std_actions``) and over the states (``q_std_states``), and the cosine between ``dQ/da`` at the moved
+    and the original place (``grad_cos_mean``, ``grad_cos_median``). A critic that has learned the object does
+    not matter there has ``q_std_relocated`` near 0 and cosines near 1; the flat MLP critic beside a distractor
+    read 5.7 against 0.86 over actions (README > RL that learns).
+    """
+    layout = loss.actor_network.module.layout
+    agent, others = layout.agent[0], [o for o in layout.objects if o != object_slot]
+    s, g = obs.get("slots"), obs.get("goal_slots")
+    ref = torch.cat([from_slot_xy(s[:, [agent] + others, :2]), from_slot_xy(g[:, others, :2])], dim=1)
+
+    def read(slots, goal_slots, action):
+        td = obs.select("slots", "goal_slots").clone(False).set("slots", slots).set("goal_slots", goal_slots)
+        if normalizer is not None:
+            td = normalizer.normalize(td, ["slots", "goal_slots"])
+        action = action.detach().clone().requires_grad_(True)
+        q = loss._detached_q(td.set(loss.tensor_keys.action, action))
+        (grad,) = torch.autograd.grad(q.sum(), [action])
+        return q.detach(), grad
+
+    with torch.no_grad(), loss.actor_network_params.to_module(loss.actor_network):
+        td = obs.select("slots", "goal_slots").clone(False)
+        td = normalizer.normalize(td, ["slots", "goal_slots"]) if normalizer is not None else td
+        action = loss.actor_network(td).get(loss.tensor_keys.action)
+    q0, g0 = read(s, g, action)
+    qs, cos = [], []
+    for _ in range(relocations):
+        xy = to_slot_xy(relocate_away(ref, low, high, clearance, generator))
+        s2, g2 = s.clone(), g.clone()
+        s2[:, object_slot, :2] = xy
+        g2[:, object_slot, :2] = xy
+        q, grad = read(s2, g2, action)
+        qs.append(q)
+        cos.append(torch.nn.functional.cosine_similarity(grad, g0, dim=-1))
+    qa = torch.stack([read(s, g, torch.rand(action.shape, generator=generator) * 2 - 1)[0]
+                      for _ in range(random_actions)])
+    cos = torch.stack(cos)
+    return {"q_std_relocated": torch.stack(qs).std(0).mean().item(), "q_std_actions": qa.std(0).mean().item(),
+            "q_std_states": q0.std().item(), "grad_cos_mean": cos.mean().item(),
+            "grad_cos_median": cos.median().item(), "grad_norm": g0.norm(dim=-1).mean().item()}

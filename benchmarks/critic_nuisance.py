@@ -1,0 +1,74 @@
+"""Does a run's critic move with an object it should ignore? Prints ONE JSON object.
+
+    .venv/bin/python benchmarks/critic_nuisance.py --run runs/rl-state2-move1 --object 2
+
+For ``encoder=state`` runs with 2+ objects (the distractor probes of README > RL that learns): ``--states``
+replay states are drawn from the run's saved replay, and the object slot ``--object`` (1-based; state and goal
+together, so it stays at its goal) is moved to random places in the env's spawn region, at least
+``--clearance`` metres from the tip and from every other object and goal. The JSON gives the mean over states of
+the first critic's std over those places, at the actor's own action (``q_std_relocated``), beside its std over
+uniform random actions (``q_std_actions``), and the cosine between its action gradients at the moved and the
+original place (see ``blockrl.train.diagnostics.critic_nuisance``). A distractor far from everything changes
+what the policy will do only through the actor's input, so with ``policy.actor_objects`` hiding it from the actor,
+any spread here is the critic's own.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+from pathlib import Path
+
+import blockrl  # noqa: F401  (MUJOCO_GL, import order)
+import torch
+
+from blockrl.encoders.state import StateEncoder
+from blockrl.train.diagnostics import critic_nuisance
+from blockrl.train.train import Trainer
+from blockrl.utils.io import load_checkpoint
+from blockrl.utils.logging import library_logs_to_stderr
+from blockrl.utils.machine import machine_info
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", required=True, help="a finished or stopped blockrl-train run directory")
+    ap.add_argument("--object", type=int, default=None, help="1-based object slot to move (default: the last)")
+    ap.add_argument("--states", type=int, default=512)
+    ap.add_argument("--relocations", type=int, default=8)
+    ap.add_argument("--clearance", type=float, default=0.1, help="metres from the tip and every other object/goal")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    library_logs_to_stderr()
+    torch.set_num_threads(1)
+    run = Path(args.run)
+    if not (run / "checkpoint.pt").exists():
+        raise SystemExit(f"--run {run}: no blockrl-train checkpoint.pt there")
+    ckpt = load_checkpoint(run / "checkpoint.pt")
+    cfg = copy.deepcopy(ckpt["config"])
+    cfg["rl"].update(num_envs=1)
+    trainer = Trainer(cfg, run)
+    trainer.load()
+    enc = trainer.encoder
+    if not isinstance(enc, StateEncoder) or enc.num_objects < 2:
+        raise SystemExit(f"--run {run}: needs an encoder=state run with 2+ objects")
+    k = enc.num_objects
+    obj = k if args.object is None else args.object
+    if not 1 <= obj <= k:
+        raise SystemExit(f"--object {obj}: the run has objects 1..{k}")
+    gen = torch.Generator().manual_seed(args.seed)
+    episodes = trainer.buffer.storage.get(torch.arange(len(trainer.buffer.storage))).reshape(-1)
+    obs = episodes[torch.randint(0, episodes.shape[0], (args.states,), generator=gen)].select("slots", "goal_slots")
+    center, scale = enc.position_center[:2], enc.position_scale
+    env = cfg["env"]
+    low, high = (env["spawn_x"][0], env["spawn_y"][0]), (env["spawn_x"][1], env["spawn_y"][1])
+    out = critic_nuisance(trainer.loss, obs, trainer.layout.objects[obj - 1], lambda m: (m - center) * scale,
+                          lambda x: x / scale + center, low, high, clearance=args.clearance,
+                          relocations=args.relocations, normalizer=trainer.normalizer, generator=gen)
+    print(json.dumps({"benchmark": "critic_nuisance", "machine": machine_info(), "run": str(run),
+                      "frames": ckpt["state"]["frames"], "object": obj, "states": args.states,
+                      "policy": {k_: v for k_, v in cfg["policy"].items() if k_ != "_target_"}, **out}))
+
+
+if __name__ == "__main__":
+    main()
