@@ -126,27 +126,40 @@ def test_actor_and_critic_objects_hide_the_later_object_slots_from_one_network(n
         get_policy(name, critic_objects=K + 1).make_critic(LAYOUT)
 
 
-def test_mlp_per_object_critic_is_additive_over_objects_and_order_free():
-    """policy.critic_form=per_object: the value is a mean of one term per object, so changing two objects moves
-    it by the sum of what each change does alone, and a joint permutation of objects and goals leaves it as is."""
+@pytest.mark.parametrize("name", ["eit", "bt", "mlp"])
+def test_per_object_critic_is_additive_over_objects_and_order_free(name):
+    """policy.critic_form=per_object: the value is a mean of one term per object, so moving two objects changes
+    it by the sum of what each move does alone, and a joint permutation of objects and goals leaves it as is;
+    the actor is the policy's own."""
     torch.manual_seed(0)
-    f = get_policy("mlp", mlp_hidden=32, num_layers=2, critic_form="per_object")
+    f = get_policy(name, **({"mlp_hidden": 32, "num_layers": 2} if name == "mlp" else SMALL),
+                   critic_form="per_object")
     critic, actor = f.build_net(LAYOUT, critic=True), f.build_net(LAYOUT, critic=False)
+    assert isinstance(actor, type(factory(name).build_net(LAYOUT, critic=False)))
     s, g, a = slots(6), slots(6, seed=1), torch.rand(6, 3) * 2 - 1
+    pos = slice(LAYOUT.position_blocks[0] * LAYOUT.block_dim, (LAYOUT.position_blocks[0] + 1) * LAYOUT.block_dim)
     o2, o3 = LAYOUT.objects[1], LAYOUT.objects[2]
-    s2, s3, s23 = s.clone(), s.clone(), s.clone()
-    s2[:, o2] += 1.5
-    s3[:, o3] -= 2.0
-    s23[:, o2] += 1.5
-    s23[:, o3] -= 2.0
+
+    shift = {o2: 1.5, o3: -2.0}
+
+    def moved(*objs):
+        x = s.clone()
+        for o in objs:
+            x[:, o, pos] += shift[o]
+        return x
+
     q = lambda x, y=g: critic(x, y, a)
-    torch.testing.assert_close(q(s23) - q(s2) - q(s3) + q(s), torch.zeros(6, 1), atol=1e-5, rtol=0)
-    assert not torch.allclose(q(s2), q(s))
+    torch.testing.assert_close(q(moved(o2, o3)) - q(moved(o2)) - q(moved(o3)) + q(s), torch.zeros(6, 1),
+                               atol=1e-5, rtol=0)
+    assert not torch.allclose(q(moved(o2)), q(s))
     perm = [2, 0, 1]
     torch.testing.assert_close(q(permute_objects(s, perm), permute_objects(g, perm)), q(s), atol=1e-5, rtol=1e-5)
-    assert actor(s, g).shape == (6, 3)  # the actor stays the flat MLP
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        out = make_td3_loss(f, LAYOUT)(random_batch(LAYOUT, 8))
+    assert torch.isfinite(out["loss_qvalue"])
     with pytest.raises(ValueError, match="policy.critic_form='sum' is not allowed"):
-        get_policy("mlp", critic_form="sum").make_critic(LAYOUT)
+        get_policy(name, critic_form="sum")
 
 
 def test_bt_action_encoder_options():

@@ -20,9 +20,11 @@ from blockrl.policies.common import ACTION_KEY, GOAL_SLOTS_KEY, SLOTS_KEY, STATE
 from blockrl.policies.eit import EITNet
 from blockrl.policies.matching import MATCHERS
 from blockrl.policies.mlp import MLPNet
+from blockrl.policies.per_object import CRITIC_FORMS, PerObjectCritic
 
 
-FACTORY_ONLY = ("action_dim", "deactivate_vmap", "actor_objects", "critic_objects")  # fields no network takes
+# fields that configure how the factory builds networks, not the networks' own arguments
+FACTORY_ONLY = ("action_dim", "deactivate_vmap", "actor_objects", "critic_objects", "critic_form")
 
 
 @dataclass
@@ -35,15 +37,23 @@ class PolicyFactory:
     # Probes, not in the paper: how many object slots the actor / the critic sees (null: all; see SlotNet.see_objects).
     actor_objects: int | None = None
     critic_objects: int | None = None
+    # flat: the critic network over the whole scene (the paper); per_object: a mean of its value per object (a probe)
+    critic_form: str = "flat"
 
     net_cls = None
     name = "base"
+
+    def __post_init__(self) -> None:
+        if self.critic_form not in CRITIC_FORMS:
+            raise ValueError(f"policy.critic_form={self.critic_form!r} is not allowed; use one of {list(CRITIC_FORMS)}")
 
     def net_kwargs(self) -> dict:
         return {k: v for k, v in asdict(self).items() if k not in FACTORY_ONLY}
 
     def build_net(self, layout: SlotLayout, critic: bool) -> nn.Module:
-        net = self.net_cls(layout, action_dim=self.action_dim, critic=critic, **self.net_kwargs())
+        build = lambda lay: self.net_cls(lay, action_dim=self.action_dim, critic=critic, **self.net_kwargs())
+        per_object = critic and self.critic_form == "per_object"
+        net = PerObjectCritic(layout, build, self.action_dim, getattr(self, "matcher", "auto")) if per_object else build(layout)
         key = "critic_objects" if critic else "actor_objects"
         n = getattr(self, key)
         if n is not None and not 0 <= n <= len(layout.objects):
@@ -104,6 +114,7 @@ class BTPolicy(PolicyFactory):
         return super().build_net(layout, critic)
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.critic not in BT_CRITICS:
             raise ValueError(f"policy.critic={self.critic!r} is not allowed; use one of {list(BT_CRITICS)}")
         if self.matcher not in MATCHERS:
@@ -121,7 +132,6 @@ class MLPPolicy(PolicyFactory):
 
     mlp_hidden: int = 256
     num_layers: int = 3
-    critic_form: str = "flat"  # flat: one MLP over every slot; per_object: a mean of per-object terms (MLPNet)
     deactivate_vmap: bool = False  # plain MLPs vmap well
 
     net_cls = MLPNet

@@ -18,3 +18,4 @@ matcher: auto
 deactivate_vmap: true
 actor_objects: null    # probe: object slots the actor sees (the first N; null: all). Not in the paper
 critic_objects: null   # probe: object slots the critic sees (the first N; null: all). Not in the paper
+critic_form: flat      # probe: flat (the critic over the whole scene) | per_object (a mean of its value per object)

@@ -9,3 +9,4 @@ head_layers: ${scale.policy.head_layers}
 deactivate_vmap: true  # recommended TD3Loss(deactivate_vmap=...) for this policy
 actor_objects: null    # probe: object slots the actor sees (the first N; null: all). Not in the paper
 critic_objects: null   # probe: object slots the critic sees (the first N; null: all). Not in the paper
+critic_form: flat      # probe: flat (the critic over the whole scene) | per_object (a mean of its value per object)

@@ -6,4 +6,4 @@ num_layers: ${scale.policy.head_layers}
 deactivate_vmap: false
 actor_objects: null    # probe: object slots the actor sees (the first N; null: all). Not in the paper
 critic_objects: null   # probe: object slots the critic sees (the first N; null: all). Not in the paper
-critic_form: flat      # flat (one MLP over all slots) | per_object (mean of one MLP per object; a probe, README)
+critic_form: flat      # probe: flat (the critic over the whole scene) | per_object (a mean of its value per object)

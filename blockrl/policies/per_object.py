@@ -1,0 +1,55 @@
+"""``policy.critic_form=per_object``: a critic that is a mean of one shared network's value per object.
+
+Not in the paper (a probe of README > RL that learns). The reward of Eq. 11 is a mean over objects, so Q splits
+into one term per object wherever the objects do not touch each other. Each term here is the policy's own critic
+network (EIT, BT or MLP) on a one-object scene, ``[agent slots, object k]`` now and at the goal, with the action:
+the value of pushing object k cannot depend on where another object stands. Why: beside a distractor, the flat
+critics' values moved several times more with where the distractor stood, away from the tip, the object and its
+goal, than with the action (``benchmarks/critic_nuisance.py``), and critics blind to the distractor learned.
+
+Goal object k is the goal slot matched to current object k on the static blocks (the Block Transformer's
+Hungarian matching, ``policies/matching.py``) when the layout has blocks, and goal slot k otherwise.
+What it gives up: object-object interactions (pushing one object into another) are seen by no term.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from torch import nn
+
+from blockrl.encoders.layout import SlotLayout
+from blockrl.policies.common import SlotNet
+from blockrl.policies.matching import match_goal_objects
+
+CRITIC_FORMS = ("flat", "per_object")
+
+
+def one_object_layout(layout: SlotLayout) -> SlotLayout:
+    """``[agent slots..., one object]``: the scene each per-object term sees (no background)."""
+    a = len(layout.agent)
+    return SlotLayout(num_slots=a + 1, slot_dim=layout.slot_dim, background=(), agent=tuple(range(a)), objects=(a,),
+                      num_blocks=layout.num_blocks, position_blocks=layout.position_blocks)
+
+
+class PerObjectCritic(SlotNet):
+    """``Q(s, g, a) = mean_k Q_1(agents, object k, goal object k, a)`` with ``Q_1 = build(one_object_layout)``."""
+
+    def __init__(self, layout: SlotLayout, build: Callable[[SlotLayout], nn.Module], action_dim: int = 3,
+                 matcher: str = "auto") -> None:
+        super().__init__(layout, action_dim, critic=True)
+        self.term = build(one_object_layout(layout))
+        self.matcher = matcher
+        self.match = bool(layout.num_blocks and layout.static_blocks)
+
+    def _forward(self, slots, goal_slots, action):
+        cur, goal = self.objects(slots), self.objects(goal_slots)  # [B, K, D]
+        if self.match:
+            goal, _ = match_goal_objects(cur, goal, self.layout.static_blocks, self.layout.num_blocks, self.matcher)
+        b, k, d = cur.shape
+        agents, goal_agents = self.agents(slots), self.agents(goal_slots)  # [B, A, D]
+        scene = lambda ag, obj: torch.cat([ag.unsqueeze(1).expand(b, k, *ag.shape[1:]), obj.unsqueeze(2)], 2)
+        s1 = scene(agents, cur).reshape(b * k, -1, d)
+        g1 = scene(goal_agents, goal).reshape(b * k, -1, d)
+        q = self.term(s1, g1, action.unsqueeze(1).expand(b, k, action.shape[-1]).reshape(b * k, -1))
+        return q.reshape(b, k).mean(-1, keepdim=True)
