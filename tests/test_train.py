@@ -220,6 +220,18 @@ def test_resume_with_another_learning_rate_uses_it(full_run, tmp_path):
     assert resumed.critic_optim.state  # the Adam moments were still restored
 
 
+def test_resume_with_other_networks_fails_clearly_and_keeps_the_checkpoint(full_run, tmp_path):
+    """TD3Loss.load_state_dict accepts a state of other networks without a word (its parameter TensorDicts report
+    no missing or unexpected keys), which would resume with fresh networks; the trainer refuses instead."""
+    _, _, out = full_run
+    before = (out / "checkpoint.pt").read_bytes()
+    cfg = make_cfg(frames=60)
+    cfg["policy"] = {**POLICY, "critic_form": "per_object"}
+    with pytest.raises(ValueError, match="resume from .*checkpoint.pt: its networks do not fit this run's"):
+        Trainer(cfg, out).load()
+    assert (out / "checkpoint.pt").read_bytes() == before
+
+
 def _lrs(tr):
     return [g["lr"] for o in (tr.actor_optim, tr.critic_optim) for g in o.param_groups]
 

@@ -437,6 +437,7 @@ class Trainer:
         if not path.exists():
             return False
         ckpt = load_checkpoint(path)
+        self._check_networks_fit(ckpt["loss"], f"resume from {path}")
         replay = load_checkpoint(self.out / ckpt["replay_file"])
         self.loss.load_state_dict(ckpt["loss"])
         self.actor_optim.load_state_dict(ckpt["actor_optim"])
@@ -458,6 +459,19 @@ class Trainer:
             self.demo_buffer.load_state_dict(replay["demo_buffer"])
         torch.set_rng_state(ckpt["rng"]["torch"])
         return True
+
+    def _check_networks_fit(self, state: dict, what: str) -> None:
+        """Raise unless ``state`` (a checkpoint's loss state) has exactly this run's tensors and shapes.
+
+        Needed because ``TD3Loss.load_state_dict`` neither reports missing or unexpected keys of its parameter
+        TensorDicts (strict or not) nor fails on them: a checkpoint of other networks would leave these fresh."""
+        mine = self.loss.state_dict()
+        bad = [f"{k}: {tuple(v.shape)} there, {tuple(mine[k].shape) if k in mine else 'absent'} here"
+               for k, v in state.items() if k not in mine or mine[k].shape != v.shape]
+        bad += [f"{k}: absent there" for k in mine if k not in state]
+        if bad:
+            raise ValueError(f"{what}: its networks do not fit this run's (policy options, sizes or slot width "
+                             f"differ); {len(bad)} tensors, e.g. " + "; ".join(bad[:3]))
 
     def current_lr(self) -> float:
         """``rl.lr``, or ``rl.lr_drop.lr`` once an evaluation has reached ``rl.lr_drop.at_success``."""
@@ -499,13 +513,7 @@ class Trainer:
         ours = (self.cfg.get("policy") or {}).get("_target_")
         if theirs and ours and theirs != ours:
             raise ValueError(f"init_from={source} was trained with policy {theirs}; this run uses {ours}")
-        mine = self.loss.state_dict()
-        bad = [f"{k}: {tuple(v.shape)} there, {tuple(mine[k].shape) if k in mine else 'absent'} here"
-               for k, v in ckpt["loss"].items() if k not in mine or mine[k].shape != v.shape]
-        bad += [f"{k}: absent there" for k in mine if k not in ckpt["loss"]]
-        if bad:
-            raise ValueError(f"init_from={source}: its networks do not fit this run's (policy sizes or slot width "
-                             f"differ); {len(bad)} tensors, e.g. " + "; ".join(bad[:3]))
+        self._check_networks_fit(ckpt["loss"], f"init_from={source}")
         if (ckpt.get("normalizer") is not None) != (self.normalizer is not None):
             raise ValueError(f"init_from={source} was trained with rl.normalize_slots="
                              f"{str(ckpt.get('normalizer') is not None).lower()}; use the same setting")
