@@ -193,6 +193,22 @@ def test_init_from_starts_a_two_object_run_from_a_one_object_run(full_run, tmp_p
         Trainer(make_cfg(normalize_slots=True), tmp_path / "norm").warm_start(src_out)
 
 
+def test_init_from_a_flat_critic_starts_a_per_object_critic_as_its_term(full_run, tmp_path):
+    """A 1-object run's critic is the per-object critic's term (the same network on a one-object scene)."""
+    src, _, src_out = full_run
+    cfg = make_cfg(frames=24)
+    cfg["env"]["num_objects"] = cfg["encoder"]["num_objects"] = 2
+    cfg["policy"] = {**POLICY, "critic_form": "per_object"}
+    tr = Trainer(cfg, tmp_path / "per_object")
+    tr.warm_start(src_out)
+    theirs, mine = src.loss.state_dict(), tr.loss.state_dict()
+    term = [k for k in mine if ".module.term." in k]
+    assert term and all(k.startswith(("qvalue", "target_qvalue")) for k in term)
+    for k, v in mine.items():
+        torch.testing.assert_close(v, theirs[k.replace(".module.term.", ".module.")])
+    assert tr.run(progress=False)["frames"] == 24
+
+
 def test_resume_is_exact(full_run, tmp_path):
     """Also after other Trainers were dropped: their envs' close (at garbage collection) raises torch's thread
     count, which changes float reductions; a run uses its configured ``threads``."""

@@ -180,6 +180,14 @@ class _ClampedEstimator(torch.nn.Module):
             return getattr(super().__getattr__("estimator"), name)
 
 
+def flat_critic_as_term(key: str) -> str:
+    """A flat critic's loss-state key as the key of a per-object critic's term (``PerObjectCritic.term``)."""
+    for prefix in ("qvalue_network_params.module.", "target_qvalue_network_params.module."):
+        if key.startswith(prefix):
+            return prefix + "term." + key[len(prefix):]
+    return key
+
+
 class TD3HERLoss(TD3Loss):
     """``TD3Loss`` plus ECRL's two changes: ``action_l2 * mean(action^2)`` in the actor loss and target Q values
     clamped to ``target_value_range``. ``make_value_estimator`` must be called (TD(0) with the run's gamma)."""
@@ -497,7 +505,9 @@ class Trainer:
     def warm_start(self, source) -> None:
         """Start from another ``blockrl-train`` run's networks (actor, critics, their targets) and slot
         normaliser, e.g. a 1-object policy for the 2-object task: the attention policies take any number of object
-        slots with the same weights. Optimiser state, replay, counters and the exploration schedule start fresh."""
+        slots with the same weights. Optimiser state, replay, counters and the exploration schedule start fresh.
+        A flat critic starts a ``policy.critic_form=per_object`` one as its per-object term: that term is the
+        same network on a one-object scene, which is what a 1-object run's critic was trained on."""
         from pathlib import Path
 
         from blockrl.utils.io import load_checkpoint
@@ -513,11 +523,15 @@ class Trainer:
         ours = (self.cfg.get("policy") or {}).get("_target_")
         if theirs and ours and theirs != ours:
             raise ValueError(f"init_from={source} was trained with policy {theirs}; this run uses {ours}")
-        self._check_networks_fit(ckpt["loss"], f"init_from={source}")
+        state = ckpt["loss"]
+        mine = self.loss.state_dict()
+        if any(".module.term." in k for k in mine) and not any(".module.term." in k for k in state):
+            state = {flat_critic_as_term(k): v for k, v in state.items()}
+        self._check_networks_fit(state, f"init_from={source}")
         if (ckpt.get("normalizer") is not None) != (self.normalizer is not None):
             raise ValueError(f"init_from={source} was trained with rl.normalize_slots="
                              f"{str(ckpt.get('normalizer') is not None).lower()}; use the same setting")
-        self.loss.load_state_dict(ckpt["loss"])  # only once every check passed: a refused start changes nothing
+        self.loss.load_state_dict(state)  # only once every check passed: a refused start changes nothing
         if self.normalizer is not None:
             self.normalizer.load_state_dict(ckpt["normalizer"])
         print(f"[blockrl-train] networks and normaliser from {path} (trained {ckpt['state']['frames']} frames)")
