@@ -23,5 +23,6 @@ from blockrl.policies.per_object import PerObjectCritic
 __all__ = [
     "ACTION_KEY", "GOAL_SLOTS_KEY", "SLOTS_KEY", "STATE_ACTION_VALUE_KEY",
     "POLICIES", "PolicyFactory", "EITPolicy", "BTPolicy", "MLPPolicy", "get_policy", "make_actor", "make_critic",
-    "EITNet", "BTNet", "MLPNet", "PerObjectCritic", "check_block_layout", "hungarian_match", "match_goal_objects", "matching_cost",
+    "EITNet", "BTNet", "MLPNet", "PerObjectCritic", "check_block_layout", "hungarian_match", "match_goal_objects",
+    "matching_cost",
 ]

@@ -165,7 +165,7 @@ class SlotNet(nn.Module):
         self.object_idx = tuple(layout.objects)
         self.hidden_idx: tuple[int, ...] = ()
 
-    def see_objects(self, n: int | None) -> "SlotNet":
+    def see_objects(self, n: int | None, name: str = "n") -> "SlotNet":
         """See only the first ``n`` object slots (``None``: all); the others, state and goal, read as zeros.
 
         A probe (``policy.actor_objects`` / ``policy.critic_objects``): hides a distractor from one network of
@@ -173,7 +173,7 @@ class SlotNet(nn.Module):
         """
         k = len(self.object_idx)
         if n is not None and not 0 <= int(n) <= k:
-            raise ValueError(f"the policy can see 0..{k} object slots (or all: null), got {n}")
+            raise ValueError(f"{name}={n}, but the layout has {k} object slots (use 0..{k} or null)")
         self.hidden_idx = () if n is None else self.object_idx[int(n):]
         return self
 

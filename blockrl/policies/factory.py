@@ -53,13 +53,12 @@ class PolicyFactory:
     def build_net(self, layout: SlotLayout, critic: bool) -> nn.Module:
         build = lambda lay: self.net_cls(lay, action_dim=self.action_dim, critic=critic, **self.net_kwargs())
         per_object = critic and self.critic_form == "per_object"
-        net = PerObjectCritic(layout, build, self.action_dim, getattr(self, "matcher", "auto")) if per_object else build(layout)
+        if per_object:
+            net = PerObjectCritic(layout, build, self.action_dim, getattr(self, "matcher", "auto"))
+        else:
+            net = build(layout)
         key = "critic_objects" if critic else "actor_objects"
-        n = getattr(self, key)
-        if n is not None and not 0 <= n <= len(layout.objects):
-            raise ValueError(f"policy.{key}={n}, but the layout has {len(layout.objects)} object slots (use 0.."
-                             f"{len(layout.objects)} or null)")
-        return net.see_objects(n)
+        return net.see_objects(getattr(self, key), name=f"policy.{key}")
 
     def make_actor(self, layout: SlotLayout) -> TensorDictModule:
         return TensorDictModule(self.build_net(layout, critic=False), in_keys=[SLOTS_KEY, GOAL_SLOTS_KEY], out_keys=[ACTION_KEY])

@@ -139,26 +139,26 @@ def critic_nuisance(loss, obs: TensorDictBase, object_slot: int, to_slot_xy, fro
     (``q_std_actions``) and over the states (``q_std_states``), and the cosine between ``dQ/da`` at the moved
     and the original place (``grad_cos_mean``, ``grad_cos_median``). A critic that has learned the object does
     not matter there has ``q_std_relocated`` near 0 and cosines near 1; the flat MLP critic beside a distractor
-    read 5.7 against 0.86 over actions (README > RL that learns).
+    read 5.5 against 0.87 over actions (README > RL that learns).
     """
     layout = loss.actor_network.module.layout
     agent, others = layout.agent[0], [o for o in layout.objects if o != object_slot]
     s, g = obs.get("slots"), obs.get("goal_slots")
     ref = torch.cat([from_slot_xy(s[:, [agent] + others, :2]), from_slot_xy(g[:, others, :2])], dim=1)
 
-    def read(slots, goal_slots, action):
+    def inputs(slots, goal_slots):
         td = obs.select("slots", "goal_slots").clone(False).set("slots", slots).set("goal_slots", goal_slots)
-        if normalizer is not None:
-            td = normalizer.normalize(td, ["slots", "goal_slots"])
+        return td if normalizer is None else normalizer.normalize(td, ["slots", "goal_slots"])
+
+    def read(slots, goal_slots, action):
+        td = inputs(slots, goal_slots)
         action = action.detach().clone().requires_grad_(True)
         q = loss._detached_q(td.set(loss.tensor_keys.action, action))
         (grad,) = torch.autograd.grad(q.sum(), [action])
         return q.detach(), grad
 
     with torch.no_grad(), loss.actor_network_params.to_module(loss.actor_network):
-        td = obs.select("slots", "goal_slots").clone(False)
-        td = normalizer.normalize(td, ["slots", "goal_slots"]) if normalizer is not None else td
-        action = loss.actor_network(td).get(loss.tensor_keys.action)
+        action = loss.actor_network(inputs(s, g)).get(loss.tensor_keys.action)
     q0, g0 = read(s, g, action)
     qs, cos = [], []
     for _ in range(relocations):
