@@ -3,8 +3,10 @@
 
     nice -n 10 .venv/bin/python benchmarks/learning_state_push.py --out runs/bench-learning --minutes 80
     .venv/bin/python benchmarks/learning_state_push.py --tasks mlp:1 --minutes 30 --out runs/bench-mlp
+    .venv/bin/python benchmarks/learning_state_push.py --tasks eit:2:critic_form=per_object rl.reward_scale=10.24
 
-Each task is a normal ``blockrl-train`` run (``OUT/<policy>-k<objects>``: checkpoint, train.csv, metrics.json;
+Each task is a normal ``blockrl-train`` run (``OUT/<policy>-k<objects>[-<option>...]``: checkpoint, train.csv,
+metrics.json; ``POLICY:OBJECTS:KEY=VALUE`` adds ``policy.KEY=VALUE`` to that run only, trailing overrides go to all;
 resumable with ``--resume``) in its own process with one torch thread, ``--jobs`` of them side by side. A run stops
 at ``--frames`` (default: the scale's), when an evaluation reaches ``--target`` success (``rl.stop_success``;
 default 0.9 for 1 object and 0.7 for 2 or more), or at ``--minutes`` (``rl.max_minutes``). The JSON reports,
@@ -26,6 +28,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 from blockrl.utils.machine import machine_info
 
@@ -78,14 +81,29 @@ def hold_command(run: Path, command: list[str], hold_frames: int) -> list[str] |
     return [*keep, f"frames={int(metrics['frames']) + hold_frames}", "rl.stop_success=null", "resume=true"]
 
 
-def parse_tasks(spec: str) -> list[tuple[str, int]]:
-    """``"mlp:1,eit:1,bt:2"`` -> ``[("mlp", 1), ("eit", 1), ("bt", 2)]``."""
+class Task(NamedTuple):
+    """One run of the benchmark: a policy, an object count and ``policy.*`` options (``key=value``)."""
+    policy: str
+    objects: int
+    options: tuple[str, ...] = ()
+
+    @property
+    def name(self) -> str:
+        """The run's folder under ``--out`` and its key in the JSON, e.g. ``eit-k2-critic_form=per_object``."""
+        return "-".join([self.policy, f"k{self.objects}", *self.options])
+
+
+def parse_tasks(spec: str) -> list[Task]:
+    """``"mlp:1,eit:2:critic_form=per_object"`` -> ``[Task("mlp", 1), Task("eit", 2, ("critic_form=per_object",))]``;
+    options after the object count become ``policy.KEY=VALUE`` overrides of that run only."""
     tasks = []
     for item in spec.split(","):
-        pol, _, k = item.strip().partition(":")
-        if pol not in ("mlp", "eit", "bt") or not k.isdigit() or int(k) < 1:
-            raise SystemExit(f"--tasks item {item!r}: expected POLICY:OBJECTS with POLICY in mlp, eit, bt")
-        tasks.append((pol, int(k)))
+        pol, k, *options = item.strip().split(":") + [""] * (":" not in item)  # no count: k = "", refused
+        if pol not in ("mlp", "eit", "bt") or not k.isdigit() or int(k) < 1 or \
+                not all("=" in o and not o.startswith("=") for o in options):
+            raise SystemExit(f"--tasks item {item!r}: expected POLICY:OBJECTS[:KEY=VALUE...] with POLICY in "
+                             "mlp, eit, bt")
+        tasks.append(Task(pol, int(k), tuple(options)))
     return tasks
 
 
@@ -93,7 +111,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="runs/bench-learning")
     ap.add_argument("--tasks", default="mlp:1,eit:1,bt:1,eit:2,bt:2",
-                    help="POLICY:OBJECTS runs, each in OUT/POLICY-kOBJECTS")
+                    help="POLICY:OBJECTS[:KEY=VALUE...] runs (options: policy.KEY=VALUE for that run), each in "
+                         "OUT/POLICY-kOBJECTS[-KEY=VALUE...]")
     ap.add_argument("--jobs", type=int, default=2, help="runs side by side (one torch thread each)")
     ap.add_argument("--frames", type=int, default=None, help="env steps per run (default: the scale's frames)")
     ap.add_argument("--minutes", type=float, default=80.0)
@@ -110,21 +129,21 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     tasks = parse_tasks(args.tasks)
-    target = {t: args.target if args.target is not None else (0.9 if t[1] == 1 else 0.7) for t in tasks}
+    target = {t: args.target if args.target is not None else (0.9 if t.objects == 1 else 0.7) for t in tasks}
     commands = {}
-    for pol, k in tasks:
+    for t in tasks:
         frames = [f"frames={args.frames}"] if args.frames else []
-        commands[(pol, k)] = [
-            sys.executable, "-m", "blockrl.train.train", "encoder=state", f"policy={pol}", f"env.num_objects={k}",
-            f"scale={args.scale}", *frames, f"out={out / f'{pol}-k{k}'}", f"rl.stop_success={target[(pol, k)]}",
-            f"rl.max_minutes={args.minutes}", "wandb=false", "progress=false", "threads=1",
-            f"resume={str(args.resume).lower()}", *args.overrides]
+        commands[t] = [
+            sys.executable, "-m", "blockrl.train.train", "encoder=state", f"policy={t.policy}",
+            f"env.num_objects={t.objects}", f"scale={args.scale}", *frames, f"out={out / t.name}",
+            f"rl.stop_success={target[t]}", f"rl.max_minutes={args.minutes}", "wandb=false", "progress=false",
+            "threads=1", f"resume={str(args.resume).lower()}", *(f"policy.{o}" for o in t.options), *args.overrides]
     t0 = time.time()
     codes, running, pending = {}, {}, [] if args.summarize else [(task, commands[task], "w") for task in tasks]
     while pending or running:
         while pending and len(running) < max(1, args.jobs):
             task, command, mode = pending.pop(0)
-            log = open(out / f"{task[0]}-k{task[1]}.log", mode)
+            log = open(out / f"{task.name}.log", mode)
             running[task] = (subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT), log)
         time.sleep(2)
         for task, (proc, log) in list(running.items()):
@@ -132,21 +151,21 @@ def main() -> None:
                 codes[task] = proc.returncode
                 log.close()
                 del running[task]
-                hold = hold_command(out / f"{task[0]}-k{task[1]}", commands[task], args.hold_frames)
+                hold = hold_command(out / task.name, commands[task], args.hold_frames)
                 if proc.returncode == 0 and hold is not None:
                     commands[task] = hold  # reported as the command that continues the run
                     pending.append((task, hold, "a"))
     result = {"benchmark": "learning_state_push", "machine": machine_info(), "scale": args.scale,
               "overrides": args.overrides,
               "wall_minutes": None if args.summarize else round((time.time() - t0) / 60, 2)}
-    for pol, k in tasks:
-        run = out / f"{pol}-k{k}"
+    for t in tasks:
+        run = out / t.name
         metrics = json.loads((run / "metrics.json").read_text()) if (run / "metrics.json").exists() else {}
-        result[f"{pol}-k{k}"] = {
-            "policy": pol, "num_objects": k, "target": target[(pol, k)],
-            **summarize(read_evals(run / "train.csv"), target[(pol, k)]),
+        result[t.name] = {
+            "policy": t.policy, "num_objects": t.objects, "policy_options": list(t.options), "target": target[t],
+            **summarize(read_evals(run / "train.csv"), target[t]),
             "frames": metrics.get("frames"), "minutes": metrics.get("minutes"), "status": metrics.get("status"),
-            "exit_code": codes.get((pol, k)), "command": "python -m " + " ".join(commands[(pol, k)][2:])}
+            "exit_code": codes.get(t), "command": "python -m " + " ".join(commands[t][2:])}
     if not args.summarize:
         (out / "learning_state_push.json").write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result))

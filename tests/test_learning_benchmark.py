@@ -45,3 +45,12 @@ def test_hold_command_resumes_only_a_run_that_stopped_at_its_target(tmp_path):
 def test_bad_task_spec_names_the_item():
     with pytest.raises(SystemExit, match="'sac:1'"):
         bench.parse_tasks("mlp:1,sac:1")
+
+
+def test_task_options_become_that_runs_policy_overrides():
+    tasks = bench.parse_tasks("mlp:1, eit:2:critic_form=per_object:actor_objects=1")
+    assert tasks == [bench.Task("mlp", 1), bench.Task("eit", 2, ("critic_form=per_object", "actor_objects=1"))]
+    assert [t.name for t in tasks] == ["mlp-k1", "eit-k2-critic_form=per_object-actor_objects=1"]
+    for bad in ("eit", "eit:two", "eit:2:per_object", "eit:2:=x"):
+        with pytest.raises(SystemExit, match=repr(bad)):
+            bench.parse_tasks(bad)
