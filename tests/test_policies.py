@@ -162,6 +162,37 @@ def test_per_object_critic_is_additive_over_objects_and_order_free(name):
         get_policy(name, critic_form="sum")
 
 
+@pytest.mark.parametrize("name", ["eit", "bt", "mlp"])
+def test_per_object_static_zero_gives_every_object_the_same_term(name):
+    """policy.per_object_static=zero: each term sees no static blocks (identity=index: the index tag), so changing
+    an object's and its goal's static blocks together leaves Q as is, and Q is the mean of the term's network on
+    each object alone with zeroed static blocks; ``keep`` still reads them. A layout without blocks is refused."""
+    torch.manual_seed(0)
+    sizes = {"mlp_hidden": 32, "num_layers": 2} if name == "mlp" else SMALL
+    nets = {st: get_policy(name, **sizes, critic_form="per_object", per_object_static=st).build_net(LAYOUT, True)
+            for st in ("keep", "zero")}
+    nets["keep"].load_state_dict(nets["zero"].state_dict())
+    bd = LAYOUT.block_dim
+    static = torch.tensor([i for b in LAYOUT.static_blocks for i in range(b * bd, (b + 1) * bd)])
+    objs, agents = list(LAYOUT.objects), list(LAYOUT.agent)
+    s, g, a = slots(5), slots(5, seed=1), torch.rand(5, 3) * 2 - 1
+    g[:, objs] = g[:, objs].index_copy(-1, static, s[:, objs][..., static])  # goal object j matches object j
+    s2, g2 = s.clone(), g.clone()
+    s2[:, objs[1], static] += 0.7  # the same change to object 2 and its goal: the matching pairs them as before
+    g2[:, objs[1], static] += 0.7
+    torch.testing.assert_close(nets["zero"](s2, g2, a), nets["zero"](s, g, a))
+    assert not torch.allclose(nets["keep"](s2, g2, a), nets["keep"](s, g, a))
+    alone = lambda x, j: torch.cat([x[:, agents], x[:, [j]].index_fill(-1, static, 0.0)], 1)  # agents keep theirs
+    terms = [nets["zero"].term(alone(s, j), alone(g, j), a) for j in objs]
+    torch.testing.assert_close(nets["zero"](s, g, a), torch.stack(terms).mean(0), atol=1e-5, rtol=1e-5)
+    flat = SlotLayout(num_slots=LAYOUT.num_slots, slot_dim=LAYOUT.slot_dim, background=LAYOUT.background,
+                      agent=LAYOUT.agent, objects=LAYOUT.objects)
+    with pytest.raises(ValueError, match="per_object_static=zero needs a slot layout with static blocks"):
+        get_policy("mlp", critic_form="per_object", per_object_static="zero").build_net(flat, True)
+    with pytest.raises(ValueError, match="policy.per_object_static='drop' is not allowed"):
+        get_policy(name, per_object_static="drop")
+
+
 def test_bt_action_encoder_options():
     """policy.action_encoder: the paper's linear action token, or EIT's action MLP; both permutation invariant."""
     torch.manual_seed(0)

@@ -20,11 +20,12 @@ from blockrl.policies.common import ACTION_KEY, GOAL_SLOTS_KEY, SLOTS_KEY, STATE
 from blockrl.policies.eit import EITNet
 from blockrl.policies.matching import MATCHERS
 from blockrl.policies.mlp import MLPNet
-from blockrl.policies.per_object import CRITIC_FORMS, PerObjectCritic
+from blockrl.policies.per_object import CRITIC_FORMS, PER_OBJECT_STATIC, PerObjectCritic
 
 
 # fields that configure how the factory builds networks, not the networks' own arguments
-FACTORY_ONLY = ("action_dim", "deactivate_vmap", "actor_objects", "critic_objects", "critic_form")
+FACTORY_ONLY = ("action_dim", "deactivate_vmap", "actor_objects", "critic_objects", "critic_form",
+                "per_object_static")
 
 
 @dataclass
@@ -39,6 +40,8 @@ class PolicyFactory:
     critic_objects: int | None = None
     # flat: the critic network over the whole scene (the paper); per_object: a mean of its value per object (a probe)
     critic_form: str = "flat"
+    # per_object only: keep | zero each term's object static blocks (identity=index: the object's index tag)
+    per_object_static: str = "keep"
 
     net_cls = None
     name = "base"
@@ -46,6 +49,9 @@ class PolicyFactory:
     def __post_init__(self) -> None:
         if self.critic_form not in CRITIC_FORMS:
             raise ValueError(f"policy.critic_form={self.critic_form!r} is not allowed; use one of {list(CRITIC_FORMS)}")
+        if self.per_object_static not in PER_OBJECT_STATIC:
+            raise ValueError(f"policy.per_object_static={self.per_object_static!r} is not allowed; use one of "
+                             f"{list(PER_OBJECT_STATIC)}")
 
     def net_kwargs(self) -> dict:
         return {k: v for k, v in asdict(self).items() if k not in FACTORY_ONLY}
@@ -54,7 +60,8 @@ class PolicyFactory:
         build = lambda lay: self.net_cls(lay, action_dim=self.action_dim, critic=critic, **self.net_kwargs())
         per_object = critic and self.critic_form == "per_object"
         if per_object:
-            net = PerObjectCritic(layout, build, self.action_dim, getattr(self, "matcher", "auto"))
+            net = PerObjectCritic(layout, build, self.action_dim, getattr(self, "matcher", "auto"),
+                                  self.per_object_static)
         else:
             net = build(layout)
         key = "critic_objects" if critic else "actor_objects"

@@ -10,6 +10,14 @@ goal, than with the action (``benchmarks/critic_nuisance.py``), and critics blin
 Goal object k is the goal slot matched to current object k on the static blocks (the Block Transformer's
 Hungarian matching, ``policies/matching.py``) when the layout has blocks, and goal slot k otherwise.
 What it gives up: object-object interactions (pushing one object into another) are seen by no term.
+
+``per_object_static="zero"`` (``policy.per_object_static``) zeroes each term's object and goal-object static blocks
+(after matching, so after the slot normaliser: 0 is the feature mean). Why: with ``encoder.identity=index`` those
+blocks hold the object's index, so with ``keep`` the shared term can still be a different function for object 1
+and object 2, and a 1-object run's critic (which only ever saw index 1) is a good term for object 1 only. With
+``zero`` every object gets literally the same one-object value function, each term learns from every object's
+pushes, and a 1-object critic fits every term. With learned or ``identity=factors`` slots the static blocks carry
+attributes (shape, size, colour), so ``zero`` also hides those from the critic.
 """
 from __future__ import annotations
 
@@ -23,6 +31,7 @@ from blockrl.policies.common import SlotNet
 from blockrl.policies.matching import match_goal_objects
 
 CRITIC_FORMS = ("flat", "per_object")
+PER_OBJECT_STATIC = ("keep", "zero")
 
 
 def one_object_layout(layout: SlotLayout) -> SlotLayout:
@@ -36,16 +45,29 @@ class PerObjectCritic(SlotNet):
     """``Q(s, g, a) = mean_k Q_1(agents, object k, goal object k, a)`` with ``Q_1 = build(one_object_layout)``."""
 
     def __init__(self, layout: SlotLayout, build: Callable[[SlotLayout], nn.Module], action_dim: int = 3,
-                 matcher: str = "auto") -> None:
+                 matcher: str = "auto", static: str = "keep") -> None:
         super().__init__(layout, action_dim, critic=True)
+        if static not in PER_OBJECT_STATIC:
+            raise ValueError(f"policy.per_object_static={static!r} is not allowed; use one of "
+                             f"{list(PER_OBJECT_STATIC)}")
+        self.match = bool(layout.num_blocks and layout.static_blocks)
+        if static == "zero" and not self.match:
+            raise ValueError("policy.per_object_static=zero needs a slot layout with static blocks; this one has "
+                             f"num_blocks={layout.num_blocks}, position_blocks={layout.position_blocks}")
         self.term = build(one_object_layout(layout))
         self.matcher = matcher
-        self.match = bool(layout.num_blocks and layout.static_blocks)
+        bd = layout.block_dim
+        # feature indices a term does not see (a plain tuple, not a buffer: TD3Loss would make a buffer a parameter)
+        self.hidden = tuple(i for blk in layout.static_blocks for i in range(blk * bd, (blk + 1) * bd)) \
+            if static == "zero" else ()
 
     def _forward(self, slots, goal_slots, action):
         cur, goal = self.objects(slots), self.objects(goal_slots)  # [B, K, D]
         if self.match:
             goal, _ = match_goal_objects(cur, goal, self.layout.static_blocks, self.layout.num_blocks, self.matcher)
+        if self.hidden:
+            idx = torch.tensor(self.hidden, device=cur.device)
+            cur, goal = cur.index_fill(-1, idx, 0.0), goal.index_fill(-1, idx, 0.0)
         b, k, d = cur.shape
         agents, goal_agents = self.agents(slots), self.agents(goal_slots)  # [B, A, D]
         scene = lambda ag, obj: torch.cat([ag.unsqueeze(1).expand(b, k, *ag.shape[1:]), obj.unsqueeze(2)], 2)
