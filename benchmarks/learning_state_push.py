@@ -5,7 +5,7 @@
     .venv/bin/python benchmarks/learning_state_push.py --tasks mlp:1 --minutes 30 --out runs/bench-mlp
     .venv/bin/python benchmarks/learning_state_push.py --tasks eit:2:critic_form=per_object rl.reward_scale=10.24
 
-Each task is a normal ``blockrl-train`` run (``OUT/<policy>-k<objects>[-<option>...]``: checkpoint, train.csv,
+Each task is a normal ``blockrl-train`` run (``OUT/<policy>-k<objects>[-<key>-<value>...]``: checkpoint, train.csv,
 metrics.json; ``POLICY:OBJECTS:KEY=VALUE`` adds ``policy.KEY=VALUE`` to that run only, trailing overrides go to all;
 resumable with ``--resume``) in its own process with one torch thread, ``--jobs`` of them side by side. A run stops
 at ``--frames`` (default: the scale's), when an evaluation reaches ``--target`` success (``rl.stop_success``;
@@ -24,6 +24,7 @@ import argparse
 import csv
 import json
 import math
+import re
 import subprocess
 import sys
 import time
@@ -89,8 +90,9 @@ class Task(NamedTuple):
 
     @property
     def name(self) -> str:
-        """The run's folder under ``--out`` and its key in the JSON, e.g. ``eit-k2-critic_form=per_object``."""
-        return "-".join([self.policy, f"k{self.objects}", *self.options])
+        """The run's folder under ``--out`` and its key in the JSON, e.g. ``eit-k2-critic_form-per_object``: no
+        ``=`` or brackets, which Hydra's ``out=`` override would not parse."""
+        return re.sub(r"[^A-Za-z0-9_.-]+", "-", "-".join([self.policy, f"k{self.objects}", *self.options])).strip("-")
 
 
 def parse_tasks(spec: str) -> list[Task]:
@@ -112,7 +114,7 @@ def main() -> None:
     ap.add_argument("--out", default="runs/bench-learning")
     ap.add_argument("--tasks", default="mlp:1,eit:1,bt:1,eit:2,bt:2",
                     help="POLICY:OBJECTS[:KEY=VALUE...] runs (options: policy.KEY=VALUE for that run), each in "
-                         "OUT/POLICY-kOBJECTS[-KEY=VALUE...]")
+                         "OUT/POLICY-kOBJECTS[-KEY-VALUE...]")
     ap.add_argument("--jobs", type=int, default=2, help="runs side by side (one torch thread each)")
     ap.add_argument("--frames", type=int, default=None, help="env steps per run (default: the scale's frames)")
     ap.add_argument("--minutes", type=float, default=80.0)

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import pytest
+from hydra.core.override_parser.overrides_parser import OverridesParser
 
 _PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "learning_state_push.py"
 _spec = importlib.util.spec_from_file_location("learning_state_push", _PATH)
@@ -50,7 +51,11 @@ def test_bad_task_spec_names_the_item():
 def test_task_options_become_that_runs_policy_overrides():
     tasks = bench.parse_tasks("mlp:1, eit:2:critic_form=per_object:actor_objects=1")
     assert tasks == [bench.Task("mlp", 1), bench.Task("eit", 2, ("critic_form=per_object", "actor_objects=1"))]
-    assert [t.name for t in tasks] == ["mlp-k1", "eit-k2-critic_form=per_object-actor_objects=1"]
+    assert [t.name for t in tasks] == ["mlp-k1", "eit-k2-critic_form-per_object-actor_objects-1"]
+    odd = bench.parse_tasks("bt:2:matcher=scipy:slot_tokens=[all]")[0]
+    for t in (*tasks, odd):  # each name must survive Hydra's out= override (a '=' or '[' in it would not parse)
+        parsed = OverridesParser.create().parse_overrides([f"out=/runs/{t.name}"])
+        assert parsed[0].value() == f"/runs/{t.name}"
     for bad in ("eit", "eit:two", "eit:2:per_object", "eit:2:=x"):
         with pytest.raises(SystemExit, match=repr(bad)):
             bench.parse_tasks(bad)
