@@ -100,7 +100,8 @@ def parse_tasks(spec: str) -> list[Task]:
     options after the object count become ``policy.KEY=VALUE`` overrides of that run only."""
     tasks = []
     for item in spec.split(","):
-        pol, k, *options = item.strip().split(":") + [""] * (":" not in item)  # no count: k = "", refused
+        parts = item.strip().split(":")
+        pol, k, options = parts[0], parts[1] if len(parts) > 1 else "", parts[2:]
         if pol not in ("mlp", "eit", "bt") or not k.isdigit() or int(k) < 1 or \
                 not all("=" in o and not o.startswith("=") for o in options):
             raise SystemExit(f"--tasks item {item!r}: expected POLICY:OBJECTS[:KEY=VALUE...] with POLICY in "

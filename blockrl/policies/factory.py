@@ -20,7 +20,7 @@ from blockrl.policies.common import ACTION_KEY, GOAL_SLOTS_KEY, SLOTS_KEY, STATE
 from blockrl.policies.eit import EITNet
 from blockrl.policies.matching import MATCHERS
 from blockrl.policies.mlp import MLPNet
-from blockrl.policies.per_object import CRITIC_FORMS, PER_OBJECT_STATIC, PerObjectCritic
+from blockrl.policies.per_object import CRITIC_FORMS, PerObjectCritic, check_per_object_static
 
 
 # fields that configure how the factory builds networks, not the networks' own arguments
@@ -49,9 +49,7 @@ class PolicyFactory:
     def __post_init__(self) -> None:
         if self.critic_form not in CRITIC_FORMS:
             raise ValueError(f"policy.critic_form={self.critic_form!r} is not allowed; use one of {list(CRITIC_FORMS)}")
-        if self.per_object_static not in PER_OBJECT_STATIC:
-            raise ValueError(f"policy.per_object_static={self.per_object_static!r} is not allowed; use one of "
-                             f"{list(PER_OBJECT_STATIC)}")
+        check_per_object_static(self.per_object_static)
 
     def net_kwargs(self) -> dict:
         return {k: v for k, v in asdict(self).items() if k not in FACTORY_ONLY}

@@ -34,6 +34,13 @@ CRITIC_FORMS = ("flat", "per_object")
 PER_OBJECT_STATIC = ("keep", "zero")
 
 
+def check_per_object_static(value: str) -> str:
+    """``policy.per_object_static`` must be one of :data:`PER_OBJECT_STATIC` (the factory checks at config time)."""
+    if value not in PER_OBJECT_STATIC:
+        raise ValueError(f"policy.per_object_static={value!r} is not allowed; use one of {list(PER_OBJECT_STATIC)}")
+    return value
+
+
 def one_object_layout(layout: SlotLayout) -> SlotLayout:
     """``[agent slots..., one object]``: the scene each per-object term sees (no background)."""
     a = len(layout.agent)
@@ -47,9 +54,7 @@ class PerObjectCritic(SlotNet):
     def __init__(self, layout: SlotLayout, build: Callable[[SlotLayout], nn.Module], action_dim: int = 3,
                  matcher: str = "auto", static: str = "keep") -> None:
         super().__init__(layout, action_dim, critic=True)
-        if static not in PER_OBJECT_STATIC:
-            raise ValueError(f"policy.per_object_static={static!r} is not allowed; use one of "
-                             f"{list(PER_OBJECT_STATIC)}")
+        check_per_object_static(static)
         self.match = bool(layout.num_blocks and layout.static_blocks)
         if static == "zero" and not self.match:
             raise ValueError("policy.per_object_static=zero needs a slot layout with static blocks; this one has "
