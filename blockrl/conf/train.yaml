@@ -54,6 +54,9 @@ rl:
   normalize_slots: ${scale.rl.normalize_slots}  # running mean/std (clipped to +-5) of slot features (ECRL's code)
   her_ratio: ${scale.rl.her_ratio}            # fraction of relabelled goals per batch
   moved_fraction: ${scale.rl.moved_fraction}    # share of every batch from episodes that moved an object > 2 cm
+  shuffle_tags: false          # not in the paper: permute the objects' index tags in every replay sample (the same
+                               # permutation in state, next state and goal; needs encoder=state identity=index), so
+                               # every tag learns every object's role (blockrl/replay/augment.py, README)
   her_goal_source: null        # null: "encoder" for encoder=state, "future_slots" (the future step's slots) for images
   her_objects: joint           # joint (ECRL, the paper): one future step for all objects; independent: each object's
                                # goal relabelled on its own (needs her_goal_source=encoder, i.e. encoder=state)

@@ -36,6 +36,7 @@ from torchrl.objectives import SoftUpdate, TD3Loss, ValueEstimators
 
 from blockrl.encoders.transform import EncoderTransform, encoder_kind
 from blockrl.policies.normalizer import NormalizedActor, SlotNormalizer
+from blockrl.replay.augment import check_shuffle_tags, permute_object_tags
 from blockrl.replay.her import DEFAULT_KEYS, HERReplayBuffer
 from blockrl.train.diagnostics import MOVED_M, actor_critic_probe, moved_share
 from blockrl.utils.io import resolve_device
@@ -325,6 +326,9 @@ class Trainer:
         if isinstance(self.encoder, torch.nn.Module):
             self.encoder.to(self.device)
         self.layout = self.encoder.layout
+        self.shuffle_tags = bool(rl.get("shuffle_tags", False))
+        if self.shuffle_tags:
+            check_shuffle_tags(self.encoder)
         env_cfg = dict(cfg["env"])
         self.num_objects = int(env_cfg.get("num_objects", 1))
         self.T = horizon_for(rl, self.num_objects, env_cfg.get("horizon"))
@@ -587,6 +591,8 @@ class Trainer:
     def update(self) -> dict:
         """One TD3 gradient step (critic every step, actor and targets every ``policy_delay``)."""
         batch = self.sample_batch()
+        if self.shuffle_tags:  # the buffer's generator, so that resume stays exact
+            batch = permute_object_tags(batch, self.layout, SLOT_KEYS, self.buffer.generator)
         if self.normalizer is not None:
             batch = self.normalizer.normalize(batch, SLOT_KEYS)
         loss_q, meta = self.loss.value_loss(batch)
