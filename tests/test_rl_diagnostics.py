@@ -42,6 +42,35 @@ def test_normalizer_is_identity_before_data_and_commutes_with_slot_permutation()
         norm.update(torch.randn(2, 3, 5))
 
 
+def test_normalizer_forget_restarts_only_the_chosen_features():
+    g = torch.Generator().manual_seed(0)
+    old = torch.randn(200, 3, 4, generator=g) * torch.tensor([1.0, 2.0, 0.0, 3.0])  # feature 2 never varies
+    norm = SlotNormalizer(4)
+    norm.update(old)
+    constant = norm.constant_features()
+    assert constant.tolist() == [False, False, True, False]
+    norm.forget(constant)
+    new = torch.randn(50, 3, 4, generator=g) + 7.0
+    norm.update(new)
+    mean, std = norm.stats()
+    both = torch.cat([old, new]).reshape(-1, 4).double()
+    np.testing.assert_allclose(mean[[0, 1, 3]].numpy(), both.mean(0)[[0, 1, 3]].numpy(), rtol=1e-5)
+    np.testing.assert_allclose(mean[2].item(), new[..., 2].double().mean().item(), rtol=1e-5)  # new data only
+    np.testing.assert_allclose(std[2].item(), new[..., 2].double().std(unbiased=False).item(), rtol=1e-4)
+    assert SlotNormalizer(3).constant_features().all()  # nothing seen yet
+
+
+def test_normalizer_loads_a_checkpoint_with_one_shared_count():
+    norm = SlotNormalizer(4)
+    norm.update(torch.randn(30, 3, 4) * 2 + 1)
+    legacy = {k: v.clone() for k, v in norm.state_dict().items()}
+    legacy["count"] = legacy["count"][0].clone()  # the 0-d count of earlier checkpoints
+    loaded = SlotNormalizer(4)
+    loaded.load_state_dict(legacy)
+    for a, b in zip(norm.stats(), loaded.stats()):
+        torch.testing.assert_close(a, b)
+
+
 def test_normalized_actor_feeds_normalised_slots_and_leaves_the_tensordict_alone():
     loss, actor = _loss()
     norm = SlotNormalizer(4)
@@ -134,7 +163,7 @@ def test_train_csv_logs_the_instruments_and_a_normalised_run_resumes_exactly(tmp
                 "critic/q_scripted", "critic/q_actor", "critic/q_gap", "actor/sens_obj", "actor/sens_obj_goal",
                 "actor/sens_agent"):
         assert col in header
-    assert full.normalizer.count > 0
+    assert (full.normalizer.count > 0).all()
     part = Trainer(make_cfg(frames=24, normalize_slots=True), tmp_path / "b")
     part.run(progress=False)
     resumed = Trainer(make_cfg(frames=48, normalize_slots=True), tmp_path / "b")

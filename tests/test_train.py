@@ -193,6 +193,32 @@ def test_init_from_starts_a_two_object_run_from_a_one_object_run(full_run, tmp_p
         Trainer(make_cfg(normalize_slots=True), tmp_path / "norm").warm_start(src_out)
 
 
+@pytest.fixture(scope="module")
+def normalized_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("normalized")
+    tr = Trainer(make_cfg(frames=24, normalize_slots=True), out)
+    tr.run(progress=False)
+    return tr, out
+
+
+@pytest.mark.parametrize("mode", ["varied", "all", "none"])
+def test_init_from_carries_the_normaliser_statistics_init_normalizer_names(normalized_run, tmp_path, mode):
+    """varied: the features constant in the source (zero padding, the tag blocks it never filled) restart."""
+    src, src_out = normalized_run
+    cfg = make_cfg(frames=24, normalize_slots=True)
+    cfg["env"]["num_objects"] = cfg["encoder"]["num_objects"] = 2
+    cfg["init_normalizer"] = mode
+    tr = Trainer(cfg, tmp_path / mode)
+    tr.warm_start(src_out)
+    constant = src.normalizer.constant_features()
+    assert 0 < int(constant.sum()) < len(constant)  # positions varied, padding did not
+    expect = {"varied": torch.where(constant, 0.0, src.normalizer.count), "all": src.normalizer.count,
+              "none": torch.zeros_like(src.normalizer.count)}[mode]
+    torch.testing.assert_close(tr.normalizer.count, expect)
+    with pytest.raises(ValueError, match="init_normalizer='some'; allowed values"):
+        Trainer({**cfg, "init_normalizer": "some"}, tmp_path / "bad")
+
+
 def test_init_from_a_flat_critic_starts_a_per_object_critic_as_its_term(full_run, tmp_path):
     """A 1-object run's critic is the per-object critic's term (the same network on a one-object scene)."""
     src, _, src_out = full_run

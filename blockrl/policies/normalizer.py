@@ -21,16 +21,25 @@ from torch import nn
 
 
 class SlotNormalizer(nn.Module):
-    """Per-feature running statistics over ``[..., N, D]`` slots (shared by the N slots)."""
+    """Per-feature running statistics over ``[..., N, D]`` slots (shared by the N slots).
+
+    Counts are per feature, so that :meth:`forget` can restart some features' statistics (``init_from``: the
+    features a source run never saw vary) while the others keep theirs."""
 
     def __init__(self, dim: int, clip: float = 5.0, eps: float = 1e-2) -> None:
         super().__init__()
         if dim < 1:
             raise ValueError(f"SlotNormalizer dim must be >= 1, got {dim}")
         self.dim, self.clip, self.eps = int(dim), float(clip), float(eps)
-        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("count", torch.zeros(dim, dtype=torch.float64))
         self.register_buffer("total", torch.zeros(dim, dtype=torch.float64))
         self.register_buffer("total_sq", torch.zeros(dim, dtype=torch.float64))
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        count = state_dict.get(prefix + "count")
+        if count is not None and count.dim() == 0:  # checkpoints from before per-feature counts
+            state_dict[prefix + "count"] = count.expand(self.dim).clone()
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     @torch.no_grad()
     def update(self, slots: torch.Tensor) -> None:
@@ -42,12 +51,24 @@ class SlotNormalizer(nn.Module):
         self.total_sq += x.square().sum(0)
 
     def stats(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(mean, std)`` in float32; identity (0, 1) before the first update."""
-        if self.count == 0:
-            return torch.zeros_like(self.total, dtype=torch.float32), torch.ones_like(self.total, dtype=torch.float32)
-        mean = self.total / self.count
-        var = (self.total_sq / self.count - mean.square()).clamp_min(self.eps ** 2)
+        """``(mean, std)`` in float32; identity (0, 1) for a feature before its first update."""
+        seen = self.count > 0
+        n = self.count.clamp_min(1.0)
+        mean = torch.where(seen, self.total / n, 0.0)
+        var = torch.where(seen, (self.total_sq / n - mean.square()).clamp_min(self.eps ** 2), 1.0)
         return mean.float(), var.sqrt().float()
+
+    def constant_features(self) -> torch.Tensor:
+        """``[D]`` bool: features whose variance is at the floor (never varied), unseen ones included."""
+        n = self.count.clamp_min(1.0)
+        var = self.total_sq / n - (self.total / n).square()
+        return (self.count == 0) | (var <= self.eps ** 2)
+
+    @torch.no_grad()
+    def forget(self, features: torch.Tensor) -> None:
+        """Restart the statistics of ``features`` (``[D]`` bool); the others keep theirs."""
+        for buf in (self.count, self.total, self.total_sq):
+            buf[features.to(buf.device)] = 0.0
 
     def forward(self, slots: torch.Tensor) -> torch.Tensor:
         mean, std = self.stats()
