@@ -14,8 +14,8 @@ frames: ${scale.rl.frames}   # env steps to train for (a list: per object count 
 resume: false                # continue out/checkpoint.pt exactly
 init_from: null              # a blockrl-train run (or its checkpoint.pt) to start the networks and normaliser from
                              # (e.g. a 1-object policy for 2 objects); ignored when resuming
-init_normalizer: varied      # init_from: varied (carry the normaliser statistics of the features that varied in the
-                             # source, restart the constant ones, e.g. a never-seen object's tag) | all | none
+init_normalizer: all         # init_from: all (carry every normaliser statistic) | varied (only those of the features
+                             # that varied in the source; the constant ones, e.g. a never-seen object's tag, restart) | none
 progress: true
 device: cpu                  # auto | cpu | cuda: where the frozen encoder, the replay and the updates run (envs: CPU)
 threads: 1                   # torch intra-op threads (null: torch default); small nets + a shared CPU run best on 1

@@ -42,7 +42,7 @@ from blockrl.train.diagnostics import MOVED_M, actor_critic_probe, moved_share
 from blockrl.utils.io import resolve_device
 
 ECRL_HORIZON = {1: 30, 2: 50, 3: 100}
-INIT_NORMALIZER = ("varied", "all", "none")  # init_from: which of the source's normaliser statistics to carry
+INIT_NORMALIZER = ("all", "varied", "none")  # init_from: which of the source's normaliser statistics to carry
 TARGET_UPDATES = ("step", "iteration")  # soft target update after every actor step, or once per collection round
 SLOT_KEYS = ("slots", "goal_slots", ("next", "slots"), ("next", "goal_slots"))
 
@@ -412,7 +412,7 @@ class Trainer:
             raise ValueError(f"rl.lr_drop.at_success={self.lr_drop_at} is a success rate: give one in [0, 1] or null")
         if not self.lr_drop_to > 0.0:
             raise ValueError(f"rl.lr_drop.lr={self.lr_drop_to} must be a positive learning rate")
-        self.init_normalizer = str(cfg.get("init_normalizer") or "varied")
+        self.init_normalizer = str(cfg.get("init_normalizer") or "all")
         if self.init_normalizer not in INIT_NORMALIZER:
             raise ValueError(f"init_normalizer={self.init_normalizer!r}; allowed values are {list(INIT_NORMALIZER)}")
         self.logger = logger
@@ -514,10 +514,10 @@ class Trainer:
         """Start from another ``blockrl-train`` run's networks (actor, critics, their targets) and slot
         normaliser, e.g. a 1-object policy for the 2-object task: the attention policies take any number of object
         slots with the same weights. Optimiser state, replay, counters and the exploration schedule start fresh.
-        ``init_normalizer``: ``varied`` (default) carries the statistics of the features that varied in the source
-        and restarts the rest from this run's data (a feature the source only saw constant, such as the tag of
-        an object it never saw, sits at the std floor there and would normalise to the clip); ``all`` carries
-        every statistic, ``none`` none.
+        ``init_normalizer``: ``all`` (default) carries every statistic; ``varied`` only those of the features
+        that varied in the source, restarting the rest from this run's data (a feature the source only saw
+        constant, such as the tag of an object it never saw, sits at the std floor there and normalises to the
+        clip); ``none`` none.
         A flat critic starts a ``policy.critic_form=per_object`` one as its per-object term: that term is the
         same network on a one-object scene, which is what a 1-object run's critic was trained on."""
         from pathlib import Path
