@@ -119,6 +119,61 @@ def test_actor_critic_probe_scores_scripted_against_actor_actions():
     assert out["critic/q_actor"] == pytest.approx(q.mean().item(), abs=1e-6)
 
 
+def test_done_object_probe_marks_each_object_done_and_scores_the_actor_against_the_pusher():
+    from tensordict.nn import TensorDictModule
+    from torchrl.objectives import ValueEstimators
+
+    from blockrl.encoders.state import StateEncoder
+    from blockrl.envs.scripted import ScriptedPusher
+    from blockrl.train.diagnostics import done_object_probe
+    from blockrl.train.train import TD3HERLoss
+
+    enc = StateEncoder(2, identity="index")
+    seen = []
+
+    class Rightwards(torch.nn.Module):  # always +x; records the goal slots it is shown
+        def __init__(self):
+            super().__init__()
+            self.b = torch.nn.Parameter(torch.tensor([0.8, 0.0, 0.0]))
+
+        def forward(self, slots, goal_slots):
+            seen.append(goal_slots.clone())
+            return self.b.expand(*slots.shape[:-2], 3)
+
+    class Critic(torch.nn.Module):  # Q linear in the action
+        def __init__(self):
+            super().__init__()
+            self.w = torch.nn.Parameter(torch.tensor([1.0, -1.0, 0.0]))
+
+        def forward(self, slots, goal_slots, action):
+            return (action * self.w).sum(-1, keepdim=True)
+
+    actor = TensorDictModule(Rightwards(), ["slots", "goal_slots"], ["action"])
+    critic = TensorDictModule(Critic(), ["slots", "goal_slots", "action"], ["state_action_value"])
+    loss = TD3HERLoss(actor, critic, bounds=(-1.0, 1.0), deactivate_vmap=True)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=0.98)
+    g = torch.Generator().manual_seed(0)
+    n = 16
+    pos = torch.cat([torch.rand(n, 2, 2, generator=g) * 0.3 - 0.15, torch.full((n, 2, 1), 0.025)], -1)
+    goal, ee = torch.rand(n, 2, 2, generator=g) * 0.3 - 0.15, torch.rand(n, 3, generator=g) * 0.2
+    factors = torch.zeros(n, 2, 3, dtype=torch.long)
+    data = TensorDict({"slots": enc.encode_state(pos, factors, ee), "goal_slots": enc.encode_goal(goal, factors, pos),
+                       "object_pos": pos, "object_factors": factors, "desired_goal": goal, "ee_pos": ee}, [n])
+    out = done_object_probe(loss, data, enc, action_scale=0.125)
+    for i in range(2):
+        done = goal.clone()
+        done[:, i] = pos[:, i, :2]
+        torch.testing.assert_close(seen[i], enc.encode_goal(done, factors, pos))  # object i at its goal
+        s = ScriptedPusher(action_scale=0.125)(TensorDict({"object_pos": pos, "desired_goal": done, "ee_pos": ee},
+                                                          [n]))["action"]
+        cos = (s[:, 0] / s[:, :2].norm(dim=-1)).mean().item()  # the actor points along +x
+        assert out[f"actor/cos_scripted_done_{i + 1}"] == pytest.approx(cos, abs=1e-5)
+        obs = TensorDict({"slots": data["slots"], "goal_slots": seen[i]}, [n])
+        with torch.no_grad():  # the loss's first critic by hand
+            q = [loss._detached_q(obs.clone().set("action", a)).mean().item() for a in (s, actor.module.b.expand(n, 3))]
+        assert out[f"critic/q_gap_done_{i + 1}"] == pytest.approx(q[0] - q[1], abs=1e-5)
+
+
 def test_input_sensitivity_of_a_linear_actor_matches_its_weights():
     """A hand-made actor with known weights: a_i = 2 obj0_pos + 0.5 goal_obj1_pos + 3 agent[5] for each of 3 dims."""
     from tensordict.nn import TensorDictModule
@@ -227,3 +282,22 @@ def test_critic_nuisance_is_zero_for_a_critic_blind_to_the_object_and_not_for_on
     assert out[1]["grad_cos_mean"] == pytest.approx(1.0, abs=1e-5)
     assert out[None]["q_std_relocated"] > 1e-3 and out[None]["grad_cos_mean"] < 1.0
     assert out[1]["q_std_actions"] > 0 and out[None]["q_std_states"] > 0
+
+
+def test_a_two_object_run_logs_the_done_object_probe(tmp_path):
+    import csv
+
+    from blockrl.train.train import Trainer
+    from blockrl.utils.logging import RunLogger
+
+    cfg = make_cfg(frames=24)
+    cfg["env"] = {"_target_": "blockrl.envs.FrankaPushEnv", "num_objects": 2, "render": False}
+    cfg["encoder"].update(num_objects=2, identity="index")
+    logger = RunLogger(tmp_path, "train", use_wandb=False)
+    Trainer(cfg, tmp_path, logger=logger).run(progress=False)
+    logger.close()
+    rows = [r for r in csv.DictReader(open(tmp_path / "train.csv")) if r.get("critic/q_gap_done_1")]
+    assert rows
+    for i in (1, 2):
+        cos = float(rows[-1][f"actor/cos_scripted_done_{i}"])
+        assert -1.0 <= cos <= 1.0 and np.isfinite(float(rows[-1][f"critic/q_gap_done_{i}"]))

@@ -20,6 +20,12 @@ corner and never touches anything again. These numbers show which of the two is 
   With several objects, ``actor/sens_obj_<i>`` gives it per object slot ``i`` (1-based; position blocks of the
   current slot), so a run beside a distractor shows whether the actor follows the object it has to push.
 
+- ``actor/cos_scripted_done_<i>``, ``critic/q_gap_done_<i>`` (several objects, ``encoder=state``): the same
+  collected states with object ``i``'s goal moved onto the object, so that it is done and the pusher goes for
+  another one; the cosine (xy) of the actor's action with the pusher's, and the critic's ``q_gap`` there. A policy
+  warm-started from a 1-object run pushed object 1 and stood still once object 1 was done, while its critic
+  preferred heading for object 2 (README > RL that learns): these columns show that switch, or its absence.
+
 The critic's TD error (``critic/td_error``, mean |Q - target| over the iteration's updates) is logged by the
 trainer from ``TD3Loss.value_loss``.
 """
@@ -78,6 +84,41 @@ def actor_critic_probe(loss, data: TensorDictBase, action_scale: float, normaliz
     out["critic/q_gap"] = out["critic/q_scripted"] - out["critic/q_actor"]
     with torch.enable_grad(), loss.actor_network_params.to_module(loss.actor_network):
         out.update(input_sensitivity(loss.actor_network, obs))
+    return out
+
+
+@torch.no_grad()
+def done_object_probe(loss, data: TensorDictBase, encoder, action_scale: float, normalizer=None,
+                      max_states: int = 256) -> dict:
+    """``actor/cos_scripted_done_<i>`` and ``critic/q_gap_done_<i>`` of the module docstring, for each object ``i``
+    (1-based). ``encoder`` rebuilds the goal slots from the moved goals (``encode_goal``, as the state encoder
+    has); ``data`` a collector batch with ``object_pos``, ``object_factors``, ``desired_goal`` and ``ee_pos``."""
+    from blockrl.envs.scripted import ScriptedPusher
+
+    flat = data.reshape(-1)
+    if flat.numel() > max_states:
+        flat = flat[torch.linspace(0, flat.numel() - 1, max_states).long()]
+    pos, goal = flat.get("object_pos").float(), flat.get("desired_goal").float()
+    device = next(loss.parameters()).device
+    pusher = ScriptedPusher(action_scale=action_scale)
+    out = {}
+    for i in range(goal.shape[-2]):
+        done_goal = goal.clone()
+        done_goal[:, i] = pos[:, i, :2]
+        td = flat.select("slots", "object_pos", "ee_pos").clone(False).set("desired_goal", done_goal)
+        td.set("goal_slots", encoder.encode_goal(done_goal.to(device), flat.get("object_factors").to(device),
+                                                 pos.to(device)).to(flat.get("goal_slots")))
+        scripted = pusher(td.select(*pusher.in_keys).to("cpu")).get("action")
+        obs = td.select(*loss.actor_network.in_keys).to(device)
+        if normalizer is not None:
+            obs = normalizer.normalize(obs, loss.actor_network.in_keys)
+        with loss.actor_network_params.to_module(loss.actor_network):
+            actor = loss.actor_network(obs.clone(False)).get(loss.tensor_keys.action)
+        scripted = scripted.to(actor)
+        cos = torch.nn.functional.cosine_similarity(actor[:, :2], scripted[:, :2], dim=-1)
+        q = [loss._detached_q(obs.clone(False).set(loss.tensor_keys.action, a)).mean() for a in (scripted, actor)]
+        out[f"actor/cos_scripted_done_{i + 1}"] = cos.mean().item()
+        out[f"critic/q_gap_done_{i + 1}"] = (q[0] - q[1]).item()
     return out
 
 

@@ -38,7 +38,7 @@ from blockrl.encoders.transform import EncoderTransform, encoder_kind
 from blockrl.policies.normalizer import NormalizedActor, SlotNormalizer
 from blockrl.replay.augment import check_shuffle_tags, permute_object_tags
 from blockrl.replay.her import DEFAULT_KEYS, HERReplayBuffer
-from blockrl.train.diagnostics import MOVED_M, actor_critic_probe, moved_share
+from blockrl.train.diagnostics import MOVED_M, actor_critic_probe, done_object_probe, moved_share
 from blockrl.utils.io import resolve_device
 
 ECRL_HORIZON = {1: 30, 2: 50, 3: 100}
@@ -712,6 +712,9 @@ class Trainer:
                 row["lr"] = self.actor_optim.param_groups[0]["lr"]
                 if n_updates:
                     row.update(actor_critic_probe(self.loss, data, self.action_scale, self.normalizer))
+                    if self.num_objects > 1 and hasattr(self.encoder, "encode_goal"):
+                        row.update(done_object_probe(self.loss, data, self.encoder, self.action_scale,
+                                                     self.normalizer))
                 self._schedule()
                 collector.update_policy_weights_()
                 f = self.state["frames"]
