@@ -55,6 +55,14 @@ def moved_share(data: TensorDictBase, moved_m: float = MOVED_M) -> float:
     return sum(moved) / max(len(moved), 1)
 
 
+def probe_states(data: TensorDictBase, max_states: int) -> TensorDictBase:
+    """At most ``max_states`` states of a collector batch, evenly spaced (the probes' shared sample)."""
+    flat = data.reshape(-1)
+    if flat.numel() > max_states:
+        flat = flat[torch.linspace(0, flat.numel() - 1, max_states).long()]
+    return flat
+
+
 @torch.no_grad()
 def actor_critic_probe(loss, data: TensorDictBase, action_scale: float, normalizer=None, max_states: int = 256) -> dict:
     """Actor saturation and the critic's value of scripted against actor actions on ``data``'s states.
@@ -65,9 +73,7 @@ def actor_critic_probe(loss, data: TensorDictBase, action_scale: float, normaliz
     """
     from blockrl.envs.scripted import ScriptedPusher
 
-    flat = data.reshape(-1)
-    if flat.numel() > max_states:
-        flat = flat[torch.linspace(0, flat.numel() - 1, max_states).long()]
+    flat = probe_states(data, max_states)
     device = next(loss.parameters()).device
     obs = flat.select(*loss.actor_network.in_keys).to(device)
     if normalizer is not None:
@@ -95,9 +101,7 @@ def done_object_probe(loss, data: TensorDictBase, encoder, action_scale: float, 
     has); ``data`` a collector batch with ``object_pos``, ``object_factors``, ``desired_goal`` and ``ee_pos``."""
     from blockrl.envs.scripted import ScriptedPusher
 
-    flat = data.reshape(-1)
-    if flat.numel() > max_states:
-        flat = flat[torch.linspace(0, flat.numel() - 1, max_states).long()]
+    flat = probe_states(data, max_states)
     pos, goal = flat.get("object_pos").float(), flat.get("desired_goal").float()
     device = next(loss.parameters()).device
     pusher = ScriptedPusher(action_scale=action_scale)
