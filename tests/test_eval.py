@@ -71,6 +71,16 @@ def test_same_seed_same_numbers(state_run, tmp_path):
     assert a["summary"] == b["summary"]
 
 
+def test_a_run_s_best_checkpoint_evaluates_like_its_folder_when_they_hold_the_same_weights(state_run, tmp_path):
+    """The 24-frame run's only evaluation is its best, so best.pt and checkpoint.pt hold one actor; the learning
+    curve comes from the file's run folder."""
+    args = ["episodes=2", "seeds=1", "videos=0", "num_envs=2", "progress=false", "settings=[ID]"]
+    folder = eval_mod._main(_compose("eval", [f"run={state_run}", f"out={tmp_path / 'a'}", *args]))
+    best = eval_mod._main(_compose("eval", [f"run={state_run / 'best.pt'}", f"out={tmp_path / 'b'}", *args]))
+    assert best["summary"] == folder["summary"]
+    assert (tmp_path / "b" / "learning_curve.png").exists()
+
+
 def test_markdown_tables_layout():
     cell = {m: {"mean": 0.5, "std": 0.1, "n": 3} for m in
             ("success_rate", "success_fraction", "avg_return", "max_obj_dist", "avg_obj_dist")}

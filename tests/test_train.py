@@ -278,6 +278,31 @@ def _lrs(tr):
     return [g["lr"] for o in (tr.actor_optim, tr.critic_optim) for g in o.param_groups]
 
 
+def test_best_checkpoint_holds_the_networks_at_the_best_evaluation(tmp_path, monkeypatch):
+    """best.pt is rewritten only when an evaluation beats every earlier one, and blockrl-eval and init_from read it."""
+    from blockrl.train.eval import load_run
+
+    tr = Trainer(make_cfg(frames=96), tmp_path)
+    successes, actors = iter([0.25, 0.5, 0.5, 0.25]), []  # evaluations at frames 24, 48, 72, 96
+
+    def fake_evaluate():
+        actors.append({k: v.clone() for k, v in tr.actor.state_dict().items()})
+        return {"success_rate": next(successes)}
+
+    monkeypatch.setattr(tr, "evaluate", fake_evaluate)
+    tr.run(progress=False)
+    best = torch.load(tmp_path / "best.pt", weights_only=False)
+    assert best["state"]["frames"] == 48 and best["state"]["best_success"] == 0.5  # the tie at 72 does not rewrite
+    assert not {"actor_optim", "critic_optim", "rng", "replay_file"} & set(best)
+    _, _, actor, _ = load_run(tmp_path / "best.pt")
+    for k, v in actor.state_dict().items():
+        assert torch.equal(v, actors[1][k])
+    assert any(not torch.equal(v, actors[1][k]) for k, v in tr.actor.state_dict().items())  # trained on after it
+    warm = Trainer(make_cfg(frames=24), tmp_path / "warm")
+    warm.warm_start(str(tmp_path / "best.pt"))
+    assert all(torch.equal(v, actors[1][k]) for k, v in warm.actor.state_dict().items())
+
+
 def test_lr_drop_lowers_the_rate_at_the_first_evaluation_that_reaches_it_and_a_resume_keeps_it(tmp_path):
     drop = {"at_success": 0.0, "lr": 2e-5}  # every evaluation reaches 0.0: the first one (frame 24) drops
     tr = Trainer(make_cfg(frames=48, lr_drop=drop), tmp_path)

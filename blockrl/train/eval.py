@@ -28,7 +28,8 @@ VIEW_LABELS = {"id_multi": "ID Multi-View", "ood_multi": "OOD Multi-View", "id_s
 
 
 def load_run(run: str | Path):
-    """``(config, encoder, actor)`` of a ``blockrl-train`` run folder (its ``checkpoint.pt``)."""
+    """``(config, encoder, actor)`` of a ``blockrl-train`` run folder (its ``checkpoint.pt``) or checkpoint file
+    (``RUN/best.pt``: the weights at the run's best evaluation)."""
     from blockrl.policies import get_policy
     from blockrl.utils.io import load_checkpoint
 
@@ -189,12 +190,12 @@ def _main(cfg) -> dict:
               "encoder": kind, "videos": videos}
     atomic_write_json(out / "eval.json", result)
     atomic_write_bytes(out / "eval.md", table.encode())
-    curve = Path(runs[0]) / "train.csv"
-    if curve.exists():
+    folders = [Path(r) if Path(r).is_dir() else Path(r).parent for r in runs]  # run=RUN/best.pt: RUN's curve
+    if (folders[0] / "train.csv").exists():
         try:
             from blockrl.viz.curves import plot_curves
 
-            plot_curves({Path(r).name: str(Path(r) / "train.csv") for r in runs if (Path(r) / "train.csv").exists()},
+            plot_curves({f.name: str(f / "train.csv") for f in folders if (f / "train.csv").exists()},
                         out / "learning_curve.png", y=["train_success", "eval/success_rate"], x="frames")
         except Exception as e:  # noqa: BLE001
             print(f"[blockrl-eval] learning curve not drawn ({type(e).__name__}: {e})")

@@ -15,8 +15,9 @@ of :mod:`blockrl.train.diagnostics`. ``device=cuda`` puts the encoder, replay an
 
 Resume is exact (``resume=true``): the envs are re-seeded at the start of every collection iteration (each
 iteration collects whole episodes), and checkpoints hold networks, targets, optimisers, replay, RNG states and
-counters. ``out/checkpoint.pt`` (+ ``out/replay.pt``) are written atomically; a non-finite loss stops the run
-with a message and leaves the last good checkpoint untouched.
+counters. ``out/checkpoint.pt`` (+ ``out/replay-<frames>.pt``) are written atomically; a non-finite loss stops the
+run with a message and leaves the last good checkpoint untouched. ``out/best.pt`` holds the networks at the best
+evaluation so far (TD3 can lose a good policy later on).
 """
 from __future__ import annotations
 
@@ -42,6 +43,7 @@ from blockrl.train.diagnostics import MOVED_M, actor_critic_probe, done_object_p
 from blockrl.utils.io import resolve_device
 
 ECRL_HORIZON = {1: 30, 2: 50, 3: 100}
+BEST = "best.pt"  # the weights at the best evaluation success (Trainer.save_best)
 INIT_NORMALIZER = ("all", "varied", "none")  # init_from: which of the source's normaliser statistics to carry
 TARGET_UPDATES = ("step", "iteration")  # soft target update after every actor step, or once per collection round
 SLOT_KEYS = ("slots", "goal_slots", ("next", "slots"), ("next", "goal_slots"))
@@ -446,6 +448,17 @@ class Trainer:
             if old.name != name:
                 old.unlink(missing_ok=True)
 
+    def save_best(self) -> None:
+        """``best.pt``: the networks and normaliser at the best evaluation so far (no replay, no optimiser state),
+        because TD3 can lose a good policy later in a run. ``blockrl-eval run=OUT/best.pt`` evaluates it and
+        ``init_from=OUT/best.pt`` starts a run from it; ``resume`` always continues ``checkpoint.pt``."""
+        from blockrl.utils.io import save_checkpoint
+
+        state = self.state_dict()
+        for key in ("actor_optim", "critic_optim", "rng"):
+            state.pop(key)
+        save_checkpoint(self.out / BEST, state)
+
     def load(self) -> bool:
         from blockrl.utils.io import load_checkpoint
 
@@ -722,7 +735,9 @@ class Trainer:
                     ev = self.evaluate()
                     torch.set_num_threads(threads)
                     self.state["last_eval"] = {"frames": f, **ev}
-                    self.state["best_success"] = max(self.state["best_success"], ev["success_rate"])
+                    if ev["success_rate"] > self.state["best_success"]:
+                        self.state["best_success"] = ev["success_rate"]
+                        self.save_best()
                     self._maybe_drop_lr(ev["success_rate"])
                     row.update({f"eval/{k}": v for k, v in ev.items()})
                     bar.set_postfix(success=f"{ev['success_rate']:.2f}")
