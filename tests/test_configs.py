@@ -70,5 +70,5 @@ def test_each_scale_says_where_its_rl_settings_come_from():
     """scale=paper keeps Table 6 (HER 0.3, one constant lr); scale=small follows what learned on a CPU."""
     paper, small = (_compose("train", [f"scale={s}"]).rl for s in ("paper", "small"))
     assert paper.her_ratio == 0.3 and paper.lr_drop.at_success is None and paper.moved_fraction == 0.0
-    assert small.her_ratio == 0.8 and small.lr_drop.at_success == 0.9 and small.lr_drop.lr == 1e-4
+    assert small.her_ratio == 0.8 and small.lr_drop.at_success == 0.85 and small.lr_drop.lr == 1e-4
     assert _compose("train", ["scale=small", "rl.lr_drop.at_success=null"]).rl.lr_drop.at_success is None

@@ -538,9 +538,9 @@ def test_bc_term_clones_demonstrations_only_where_the_critic_prefers_them():
 def test_default_mlp_learns_one_object_push(tmp_path):
     """The real push task with the scale=small defaults (encoder=state policy=mlp, 1 object): within 50,000 frames
     the deterministic actor pushes the object towards its goal. Measured with seed 0 on a 2-core machine: eval
-    success 0.78 and final object distance 0.046 m at 50k frames with the MLP width 256 (0.52 and 0.053 m at the
-    former 128; 0.031 and 0.20 m before learning; about 13 minutes on one core). The bound leaves room for other
-    CPUs' floating point and seeds; a run that does not learn stays at 0.031 and 0.2 m."""
+    success 0.81 and final object distance 0.032 m at 50k frames with the tip starting at 2 cm (0.78 and 0.046 m
+    at the former 3.5 cm; 0.031 and 0.20 m before learning; about 16 minutes on one shared core). The bound leaves
+    room for other CPUs' floating point and seeds; a run that does not learn stays at 0.031 and 0.2 m."""
     from hydra import compose, initialize_config_dir
 
     import blockrl.train.train as train_mod

@@ -39,7 +39,7 @@ rl:
   lr: 5.0e-4                   # resume=true applies a changed value (and rl.lr_drop's, once it has dropped)
   lr_drop:                     # not in the paper: a late learning-rate drop that keeps what the climb found (README)
     at_success: ${scale.rl.lr_drop_at_success}  # the first evaluation at or above this success rate lowers lr to
-                               # lr_drop.lr for good (null: never; scale=small: 0.9); resuming a run whose best
+                               # lr_drop.lr for good (null: never; scale=small: 0.85); resuming a run whose best
                                # evaluation already reached it drops at once
     lr: 1.0e-4
   fused_adam: true             # torch's fused Adam kernel (faster for many small tensors; false: foreach)

@@ -95,7 +95,8 @@ class FrankaPushEnv(EnvBase):
         success_radius: R for ``is_success``.
         horizon: episode length the trainer should use (default from ``num_objects``); not enforced here.
         terminate_on_success: end the episode (``terminated``) once successful.
-        ee_start: pusher tip position at the start of every episode.
+        ee_start: pusher tip position at the start of every episode; at the bottom of ``z_range`` (2 cm) by
+            default, below a small object's top, so that the first sideways moves already touch objects.
         random_yaw: spawn objects with a random rotation about z.
         moving_objects: how many objects get a goal away from where they start (None: all of them). The others'
             goal is their start, so they are distractors to leave in place: ``num_objects=2 moving_objects=1`` is
@@ -130,7 +131,7 @@ class FrankaPushEnv(EnvBase):
         success_radius: float = 0.04,
         horizon: int | None = None,
         terminate_on_success: bool = False,
-        ee_start: Sequence[float] = (-0.21, 0.0, 0.035),
+        ee_start: Sequence[float] = (-0.21, 0.0, 0.02),
         random_yaw: bool = False,
         moving_objects: int | None = None,
         moving_order: str = "random",

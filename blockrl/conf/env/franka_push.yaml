@@ -31,7 +31,7 @@ min_spacing: 0.0495
 success_radius: 0.04               # R (m, xy)
 horizon: null                      # null: 30/50/100/150 steps for 1/2/3/4 objects (read by the trainer)
 terminate_on_success: false
-ee_start: [-0.21, 0.0, 0.035]
+ee_start: [-0.21, 0.0, 0.02]       # tip start; 2 cm learns faster on 1 object than 3.5 cm (README)
 moving_objects: null              # objects whose goal is away from their start (null: all); the rest stay put
 moving_order: random              # which objects move: random (drawn per episode) | first (the first ones)
 random_yaw: false

@@ -17,7 +17,7 @@ analyze:  # blockrl-analyze (conf/analyze.yaml)
   kmeans_k: 10
 rl:  # blockrl-train / blockrl-eval (conf/train.yaml, conf/eval.yaml): sizes; algorithm constants live in train.yaml
   num_envs: 8
-  frames: [200000, 600000, 1200000]   # 1 object: MLP/EIT/BT first reached 0.9 at 70k-140k/130k/165k (README)
+  frames: [200000, 600000, 1200000]   # 1 object, tip at 2 cm: MLP 0.89 at 40k, EIT 0.92 at 100k, BT 0.92 at 165k
   batch_size: 256
   buffer_size: 100000
   warmup_episodes: 16
@@ -33,7 +33,8 @@ rl:  # blockrl-train / blockrl-eval (conf/train.yaml, conf/eval.yaml): sizes; al
   her_ratio: 0.8         # ECRL's code (n_sampled_goal=4); the paper's Table 6 says 0.3
   normalize_slots: true  # ECRL's code normalises entity features (running mean/std, clip 5); the paper is silent
   moved_fraction: 0.5    # not in the paper nor ECRL: half of every batch from episodes that moved an object
-  lr_drop_at_success: 0.9  # not in the paper nor ECRL (constant lr): 5e-4 -> 1e-4 once an eval reaches 0.9
+  lr_drop_at_success: 0.85  # not in the paper nor ECRL (constant lr): 5e-4 -> 1e-4 once an eval reaches 0.85
+                           # (the 1-object MLP sat at 0.83-0.89 for 90k frames under a 0.9 trigger; README)
 encoder:  # blockrl.encoders (conf/encoder/*.yaml): SceneModel sizes
   num_slots: 5
   slot_dim: 64
