@@ -8,7 +8,7 @@ together, so it stays at its goal) is moved to random places in the env's spawn 
 ``--clearance`` metres from the tip and from every other object and goal. The JSON gives the mean over states of
 the first critic's std over those places, at the actor's own action (``q_std_relocated``), beside its std over
 uniform random actions (``q_std_actions``), and the cosine between its action gradients at the moved and the
-original place (see ``blockrl.train.diagnostics.critic_nuisance``). A distractor far from everything changes
+original place (see ``blockrl.rl.diagnostics.critic_nuisance``). A distractor far from everything changes
 what the policy will do only through the actor's input, so with ``policy.actor_objects`` hiding it from the actor,
 any spread here is the critic's own.
 """
@@ -23,8 +23,8 @@ import blockrl  # noqa: F401  (MUJOCO_GL, import order)
 import torch
 
 from blockrl.encoders.state import StateEncoder
-from blockrl.train.diagnostics import critic_nuisance
-from blockrl.train.train import Trainer
+from blockrl.rl.diagnostics import critic_nuisance
+from blockrl.cli.train import Trainer
 from blockrl.utils.io import load_checkpoint
 from blockrl.utils.logging import library_logs_to_stderr
 from blockrl.utils.machine import machine_info

@@ -129,7 +129,7 @@ def reference(reps: int) -> dict:
 
 
 def _bf16_flag() -> bool:
-    from blockrl.train.pretrain import cpu_has_fast_bf16
+    from blockrl.cli.pretrain import cpu_has_fast_bf16
 
     return cpu_has_fast_bf16()
 

@@ -137,7 +137,7 @@ def main() -> None:
     for t in tasks:
         frames = [f"frames={args.frames}"] if args.frames else []
         commands[t] = [
-            sys.executable, "-m", "blockrl.train.train", "encoder=state", f"policy={t.policy}",
+            sys.executable, "-m", "blockrl.cli.train", "encoder=state", f"policy={t.policy}",
             f"env.num_objects={t.objects}", f"scale={args.scale}", *frames, f"out={out / t.name}",
             f"rl.stop_success={target[t]}", f"rl.max_minutes={args.minutes}", "wandb=false", "progress=false",
             "threads=1", f"resume={str(args.resume).lower()}", *(f"policy.{o}" for o in t.options), *args.overrides]

@@ -23,7 +23,7 @@ import blockrl  # noqa: F401  (MUJOCO_GL, import order)
 import torch
 
 from blockrl.policies.factory import BT_CRITICS, POLICIES
-from blockrl.train.train import Trainer
+from blockrl.cli.train import Trainer
 from blockrl.utils.io import load_checkpoint
 from blockrl.utils.logging import library_logs_to_stderr
 from blockrl.utils.machine import machine_info

@@ -39,7 +39,7 @@ def _compose(overrides):
 
     from hydra import compose, initialize_config_dir
 
-    import blockrl.train.train as train_mod
+    import blockrl.cli.train as train_mod
 
     conf = str(Path(train_mod.__file__).parents[1] / "conf")
     with initialize_config_dir(config_dir=conf, version_base="1.3"):
@@ -56,7 +56,7 @@ def _timed(fn, n):
 def update_rates(policy, args) -> dict:
     from omegaconf import OmegaConf
 
-    from blockrl.train.train import Trainer
+    from blockrl.cli.train import Trainer
 
     name, *options = policy.split(":")
     cfg = OmegaConf.to_container(_compose([
@@ -163,7 +163,7 @@ def collection_rates(args) -> dict:
 
     from blockrl.encoders.scene_model import build_scene_model
     from blockrl.policies import get_policy
-    from blockrl.train.train import ExplorationPolicy, make_env
+    from blockrl.cli.train import ExplorationPolicy, make_env
 
     cfg = _compose(["encoder=blockslot", f"scale={args.encoder_scale}", f"env.num_objects={args.num_objects}",
                     "policy=eit", "out=/tmp/blockrl-rl-throughput"])

@@ -29,7 +29,7 @@ import torch.nn.functional as F
 
 import blockrl.policies.common as policy_common
 from blockrl.policies.bench import SCALES
-from blockrl.train.pretrain import cpu_has_fast_bf16
+from blockrl.cli.pretrain import cpu_has_fast_bf16
 from blockrl.utils.machine import machine_info
 
 

@@ -22,7 +22,7 @@ from blockrl.data.rays import image_rays
 from blockrl.data.storage import DatasetWriter
 from blockrl.encoders.layout import SlotLayout
 from blockrl.envs.cameras import HemisphereSampler, intrinsics
-from blockrl.train import analyze
+from blockrl.cli import analyze
 from blockrl.utils.io import load_checkpoint, save_checkpoint
 
 torch.set_num_threads(1)

@@ -7,7 +7,7 @@ from tensordict import TensorDict
 
 from blockrl.encoders.state import StateEncoder
 from blockrl.replay.augment import permute_object_tags
-from blockrl.train.train import SLOT_KEYS, Trainer
+from blockrl.cli.train import SLOT_KEYS, Trainer
 from test_train import make_cfg
 
 K, B = 3, 64

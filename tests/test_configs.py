@@ -30,7 +30,7 @@ def _choices(name):
 def test_every_entry_point_has_a_console_script():
     pyproject = (CONF.parents[1] / "pyproject.toml").read_text()
     for name in ENTRY_POINTS:
-        assert f"blockrl.train.{name}:main" in pyproject, name
+        assert f"blockrl.cli.{name}:main" in pyproject, name
         assert (CONF.parent / "train" / f"{name}.py").is_file(), name
 
 

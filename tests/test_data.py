@@ -280,7 +280,7 @@ def test_franka_without_fixed_views_and_joint_poses(tmp_path):
 def test_blockrl_generate_entry_point(tmp_path):
     from hydra import compose, initialize_config_dir
 
-    from blockrl.train.generate import run
+    from blockrl.cli.generate import run
 
     conf = Path(blockrl.__file__).parent / "conf"
     with initialize_config_dir(config_dir=str(conf), version_base="1.3"):

@@ -270,7 +270,7 @@ def test_blockrl_render_writes_png_and_metrics(tmp_path):
     import sys
 
     out = tmp_path / "r"
-    cmd = [sys.executable, "-m", "blockrl.train.render", f"out={out}", "env.split=ood", "env.image_size=16",
+    cmd = [sys.executable, "-m", "blockrl.cli.render", f"out={out}", "env.split=ood", "env.image_size=16",
            "env.cameras=random:2", "env.num_objects=1", "scale_up=1"]
     subprocess.run(cmd, check=True, capture_output=True, timeout=120)
     from PIL import Image

@@ -7,9 +7,9 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-import blockrl.train.eval as eval_mod
-from blockrl.train.eval import load_run, markdown_tables, view_overrides
-from blockrl.train.train import Trainer
+import blockrl.cli.eval as eval_mod
+from blockrl.cli.eval import load_run, markdown_tables, view_overrides
+from blockrl.cli.train import Trainer
 from test_train import make_cfg
 
 torch.set_num_threads(1)
@@ -110,7 +110,7 @@ def test_image_run_end_to_end_with_view_settings_and_videos(tmp_path):
     four view settings on two env settings, write videos."""
     from omegaconf import OmegaConf
 
-    import blockrl.train.train as train_mod
+    import blockrl.cli.train as train_mod
     from blockrl.encoders.scene_model import build_scene_model
 
     enc = _compose("train", ["encoder=blockslot", "scale=tiny", f"out={tmp_path}"]).encoder

@@ -31,12 +31,12 @@ def test_summary_finds_the_first_hit_and_what_comes_after_it():
 
 
 def test_hold_command_resumes_only_a_run_that_stopped_at_its_target(tmp_path):
-    cmd = ["python", "-m", "blockrl.train.train", "policy=mlp", "frames=100000", "rl.stop_success=0.9",
+    cmd = ["python", "-m", "blockrl.cli.train", "policy=mlp", "frames=100000", "rl.stop_success=0.9",
            "resume=false", "threads=1"]
     (tmp_path / "metrics.json").write_text(json.dumps({"status": "reached eval success 0.922 >= 0.9",
                                                        "frames": 60_000}))
     hold = bench.hold_command(tmp_path, cmd, 30_000)
-    assert hold == ["python", "-m", "blockrl.train.train", "policy=mlp", "threads=1", "frames=90000",
+    assert hold == ["python", "-m", "blockrl.cli.train", "policy=mlp", "threads=1", "frames=90000",
                     "rl.stop_success=null", "resume=true"]
     assert bench.hold_command(tmp_path, cmd, 0) is None
     (tmp_path / "metrics.json").write_text(json.dumps({"status": "time limit (80.0 min)", "frames": 60_000}))

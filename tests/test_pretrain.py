@@ -15,7 +15,7 @@ import blockrl
 from blockrl.encoders import load_scene_model
 from blockrl.encoders.scene_model import SceneModel
 from blockrl.encoders.synthetic import SyntheticScenes
-from blockrl.train import pretrain
+from blockrl.cli import pretrain
 from blockrl.utils.io import load_checkpoint
 
 CONF = str(Path(blockrl.__file__).parent / "conf")
@@ -138,7 +138,7 @@ def test_ddp_two_ranks_gloo_keep_identical_weights(tmp_path):
     """torchrun, 2 CPU processes, gloo (about 20-30 s here, most of it process start-up)."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
-           "-m", "blockrl.train.pretrain", f"out={tmp_path}", *FAST, "steps=4", "eval_every=0", "device=cpu"]
+           "-m", "blockrl.cli.pretrain", f"out={tmp_path}", *FAST, "steps=4", "eval_every=0", "device=cpu"]
     res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     metrics = json.loads((tmp_path / "metrics.json").read_text())
@@ -210,7 +210,7 @@ def test_evaluation_reports_object_only_ari_and_object_pixels_in_object_slots():
     from omegaconf import OmegaConf
     from sklearn.metrics import adjusted_rand_score
 
-    from blockrl.train.pretrain import evaluate
+    from blockrl.cli.pretrain import evaluate
 
     # scene 0: two objects (ids 2, 3) split over slots 2 and 3 except one pixel of id 3 owned by the background
     # slot; scene 1: one object entirely in the agent slot

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from blockrl.train.report import build_report
+from blockrl.cli.report import build_report
 
 
 def _fake_run(path, metrics, png=True, table=True):
@@ -48,10 +48,10 @@ def test_report_names_the_unfinished_run(tmp_path):
 
 def test_report_cli(tmp_path):
     _fake_run(tmp_path / "rl", {"success": 1.0})
-    res = subprocess.run([sys.executable, "-m", "blockrl.train.report", f"runs=[{tmp_path / 'rl'}]",
+    res = subprocess.run([sys.executable, "-m", "blockrl.cli.report", f"runs=[{tmp_path / 'rl'}]",
                           f"out={tmp_path / 'rep'}"], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "rep" / "report.md").is_file()
-    res = subprocess.run([sys.executable, "-m", "blockrl.train.report", f"runs=[{tmp_path / 'rl'}]"],
+    res = subprocess.run([sys.executable, "-m", "blockrl.cli.report", f"runs=[{tmp_path / 'rl'}]"],
                          capture_output=True, text=True)
     assert res.returncode != 0 and "out" in res.stderr

@@ -6,7 +6,7 @@ import torch
 from tensordict import TensorDict
 
 from blockrl.policies.normalizer import NormalizedActor, SlotNormalizer
-from blockrl.train.diagnostics import actor_critic_probe, input_sensitivity, moved_share
+from blockrl.rl.diagnostics import actor_critic_probe, input_sensitivity, moved_share
 from blockrl.utils.io import resolve_device
 from test_train import _loss, make_cfg
 
@@ -125,8 +125,8 @@ def test_done_object_probe_marks_each_object_done_and_scores_the_actor_against_t
 
     from blockrl.encoders.state import StateEncoder
     from blockrl.envs.scripted import ScriptedPusher
-    from blockrl.train.diagnostics import done_object_probe
-    from blockrl.train.train import TD3HERLoss
+    from blockrl.rl.diagnostics import done_object_probe
+    from blockrl.cli.train import TD3HERLoss
 
     enc = StateEncoder(2, identity="index")
     seen = []
@@ -204,8 +204,8 @@ def test_input_sensitivity_of_a_linear_actor_matches_its_weights():
 
 
 def test_train_csv_logs_the_instruments_and_a_normalised_run_resumes_exactly(tmp_path):
-    from blockrl.train.eval import load_run
-    from blockrl.train.train import Trainer
+    from blockrl.cli.eval import load_run
+    from blockrl.cli.train import Trainer
     from blockrl.utils.logging import RunLogger
 
     (tmp_path / "a").mkdir()
@@ -244,7 +244,7 @@ def test_device_setting_is_checked():
 
 
 def test_relocate_away_keeps_clear_of_every_reference_point_inside_the_box():
-    from blockrl.train.diagnostics import relocate_away
+    from blockrl.rl.diagnostics import relocate_away
 
     gen = torch.Generator().manual_seed(0)
     ref = torch.rand(64, 3, 2, generator=gen) * torch.tensor([0.3, 0.4]) - torch.tensor([0.15, 0.2])
@@ -259,8 +259,8 @@ def test_critic_nuisance_is_zero_for_a_critic_blind_to_the_object_and_not_for_on
 
     from blockrl.encoders.state import StateEncoder
     from blockrl.policies import get_policy
-    from blockrl.train.diagnostics import critic_nuisance
-    from blockrl.train.train import TD3HERLoss
+    from blockrl.rl.diagnostics import critic_nuisance
+    from blockrl.cli.train import TD3HERLoss
 
     enc = StateEncoder(2, identity="index")
     gen = torch.Generator().manual_seed(0)
@@ -287,7 +287,7 @@ def test_critic_nuisance_is_zero_for_a_critic_blind_to_the_object_and_not_for_on
 def test_a_two_object_run_logs_the_done_object_probe(tmp_path):
     import csv
 
-    from blockrl.train.train import Trainer
+    from blockrl.cli.train import Trainer
     from blockrl.utils.logging import RunLogger
 
     cfg = make_cfg(frames=24)

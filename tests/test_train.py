@@ -10,7 +10,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 
 from blockrl.encoders.state import StateEncoder
-from blockrl.train.train import (ExplorationPolicy, ForeachSoftUpdate, TD3HERLoss, Trainer, horizon_for, linear_decay,
+from blockrl.cli.train import (ExplorationPolicy, ForeachSoftUpdate, TD3HERLoss, Trainer, horizon_for, linear_decay,
                                  per_objects)
 from torchrl.objectives import SoftUpdate, ValueEstimators
 
@@ -280,7 +280,7 @@ def _lrs(tr):
 
 def test_best_checkpoint_holds_the_networks_at_the_best_evaluation(tmp_path, monkeypatch):
     """best.pt is rewritten only when an evaluation beats every earlier one, and blockrl-eval and init_from read it."""
-    from blockrl.train.eval import load_run
+    from blockrl.cli.eval import load_run
 
     tr = Trainer(make_cfg(frames=96), tmp_path)
     successes, actors = iter([0.25, 0.5, 0.5, 0.25]), []  # evaluations at frames 24, 48, 72, 96
@@ -364,7 +364,7 @@ def test_image_encoder_without_checkpoint_is_a_clear_error(tmp_path):
 def test_cli_config_runs_on_the_real_state_env(tmp_path):
     from hydra import compose, initialize_config_dir
 
-    import blockrl.train.train as train_mod
+    import blockrl.cli.train as train_mod
 
     conf = str(__import__("pathlib").Path(train_mod.__file__).parents[1] / "conf")
     with initialize_config_dir(config_dir=conf, version_base="1.3"):
@@ -387,7 +387,7 @@ def test_cli_config_runs_on_the_real_state_env(tmp_path):
 def test_experiment_presets_compose(name, encoder, policy, k):
     from hydra import compose, initialize_config_dir
 
-    import blockrl.train.train as train_mod
+    import blockrl.cli.train as train_mod
 
     conf = str(__import__("pathlib").Path(train_mod.__file__).parents[1] / "conf")
     with initialize_config_dir(config_dir=conf, version_base="1.3"):
@@ -399,7 +399,7 @@ def test_experiment_presets_compose(name, encoder, policy, k):
 
 def test_evaluate_scores_each_env_s_first_episode():
     from blockrl.metrics.rl import episode_metrics, object_progress
-    from blockrl.train.train import evaluate
+    from blockrl.cli.train import evaluate
     from torchrl.envs import SerialEnv, TransformedEnv
 
     from blockrl.encoders.transform import EncoderTransform
@@ -543,7 +543,7 @@ def test_default_mlp_learns_one_object_push(tmp_path):
     room for other CPUs' floating point and seeds; a run that does not learn stays at 0.031 and 0.2 m."""
     from hydra import compose, initialize_config_dir
 
-    import blockrl.train.train as train_mod
+    import blockrl.cli.train as train_mod
 
     conf = str(__import__("pathlib").Path(train_mod.__file__).parents[1] / "conf")
     with initialize_config_dir(config_dir=conf, version_base="1.3"):

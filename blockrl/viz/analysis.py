@@ -1,7 +1,7 @@
 """Analysis figures of the scene models (paper Fig. 3, 7, 9, 10), composed from :mod:`blockrl.viz.images`.
 
 Inputs are plain arrays (images ``[H, W, 3]`` float/uint8, weights ``[H, W, N]``), so the figures do not depend
-on a model; :mod:`blockrl.train.analyze` renders what they show.
+on a model; :mod:`blockrl.cli.analyze` renders what they show.
 """
 from __future__ import annotations
 

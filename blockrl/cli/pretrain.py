@@ -1,7 +1,7 @@
 """``blockrl-pretrain``: train a SceneModel (``encoder=osrt|blockslot|...``) on a multi-view dataset.
 
     blockrl-pretrain encoder=blockslot data=data/franka3d-tiny scale=tiny steps=2000 out=runs/enc
-    torchrun --nproc_per_node=2 -m blockrl.train.pretrain encoder=osrt data=... out=...   # DDP (gloo/NCCL)
+    torchrun --nproc_per_node=2 -m blockrl.cli.pretrain encoder=osrt data=... out=...   # DDP (gloo/NCCL)
     blockrl-pretrain ... resume=true                                                       # exact resume
 
 Data order is a pure function of ``(seed, step, rank)``: scene indices come from a per-epoch permutation and

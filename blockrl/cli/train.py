@@ -11,7 +11,7 @@ clamp), ``SoftUpdate``; exploration is Gaussian action noise plus epsilon-greedy
 linearly to half between two episode counts as in ECRL. Optional pieces that make 1-object push learn at
 ``scale=small`` (README > RL that learns): a running slot normaliser (``rl.normalize_slots``), batches drawn partly
 from episodes that moved an object (``rl.moved_fraction``). Every collection round logs the learning instruments
-of :mod:`blockrl.train.diagnostics`. ``device=cuda`` puts the encoder, replay and updates on the GPU.
+of :mod:`blockrl.rl.diagnostics`. ``device=cuda`` puts the encoder, replay and updates on the GPU.
 
 Resume is exact (``resume=true``): the envs are re-seeded at the start of every collection iteration (each
 iteration collects whole episodes), and checkpoints hold networks, targets, optimisers, replay, RNG states and
@@ -39,7 +39,7 @@ from blockrl.encoders.transform import EncoderTransform, encoder_kind
 from blockrl.policies.normalizer import NormalizedActor, SlotNormalizer
 from blockrl.replay.augment import check_shuffle_tags, permute_object_tags
 from blockrl.replay.her import DEFAULT_KEYS, HERReplayBuffer
-from blockrl.train.diagnostics import MOVED_M, actor_critic_probe, done_object_probe, moved_share
+from blockrl.rl.diagnostics import MOVED_M, actor_critic_probe, done_object_probe, moved_share
 from blockrl.utils.io import resolve_device
 
 ECRL_HORIZON = {1: 30, 2: 50, 3: 100}

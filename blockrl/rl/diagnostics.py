@@ -67,7 +67,7 @@ def probe_states(data: TensorDictBase, max_states: int) -> TensorDictBase:
 def actor_critic_probe(loss, data: TensorDictBase, action_scale: float, normalizer=None, max_states: int = 256) -> dict:
     """Actor saturation and the critic's value of scripted against actor actions on ``data``'s states.
 
-    ``loss`` is the run's :class:`~blockrl.train.train.TD3HERLoss`; ``data`` a collector batch with the env's
+    ``loss`` is the run's :class:`~blockrl.cli.train.TD3HERLoss`; ``data`` a collector batch with the env's
     ground-truth keys (``object_pos``, ``desired_goal``, ``ee_pos``) beside the slots; ``normalizer`` the run's
     :class:`~blockrl.policies.normalizer.SlotNormalizer` when it normalises the networks' inputs.
     """
