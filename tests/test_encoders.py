@@ -378,8 +378,34 @@ def test_checkpoint_roundtrip_and_errors(tmp_path, scenes):
     with pytest.raises(ValueError, match="does not match"):
         load_scene_model(tmp_path / "mismatch.pt")
     torch.save({"model": {}}, tmp_path / "other.pt")
-    with pytest.raises(ValueError, match="not a scene-model checkpoint"):
+    with pytest.raises(ValueError, match=r"not an encoder checkpoint: it lacks \['config', 'layout'\]"):
         load_scene_model(tmp_path / "other.pt")
+    state["config"] = {**state["config"], "_target_": "nowhere.Encoder"}
+    torch.save(state, tmp_path / "gone.pt")
+    with pytest.raises(ValueError, match="nowhere.Encoder could not be built .*PYTHONPATH"):
+        load_scene_model(tmp_path / "gone.pt")
+
+
+def test_checkpoint_stores_target_and_old_checkpoints_load_as_scene_model(tmp_path, scenes):
+    """The stored config keeps ``_target_`` (what loading instantiates); a config without one (checkpoints written
+    before) is read as SceneModel arguments."""
+    from blockrl.encoders import load_encoder
+
+    torch.manual_seed(0)
+    m = small_model().eval()
+    m.save(tmp_path / "new.pt", step=2)
+    state = torch.load(tmp_path / "new.pt", weights_only=True)
+    assert state["config"] == {"_target_": "blockrl.encoders.SceneModel", **m.config}
+    old = {**state, "config": m.config}  # the format before _target_ was stored
+    torch.save(old, tmp_path / "old.pt")
+    b = scenes.batch(torch.tensor([0]), 2, 5)
+    args = (b["input_pixels"], b["input_extrinsics"], b["input_intrinsics"])
+    for name in ("new.pt", "old.pt"):
+        loaded = load_encoder(tmp_path / name)
+        assert type(loaded) is SceneModel and loaded.checkpoint_step == 2
+        assert loaded.encoder_spec["_target_"] == "blockrl.encoders.SceneModel"
+        with torch.no_grad():
+            torch.testing.assert_close(loaded.eval().encode(*args), m.encode(*args))
 
 
 def test_bad_config_and_inputs_raise_clearly():
@@ -436,3 +462,60 @@ def test_gaussian_slot_init_samples_in_training_and_is_deterministic_in_eval():
     model = small_model(slot_init="gaussian")
     assert model.config["slot_init"] == "gaussian" and model.slot_attention.init_mode == "gaussian"
     assert encoder_cfg("blockslot", "encoder.slot_init=gaussian").slot_init == "gaussian"
+
+
+def test_build_encoder_instantiates_loads_and_refuses_clearly(tmp_path):
+    """blockrl.encoders.build_encoder: the frozen encoder of an RL run."""
+    from blockrl.encoders import build_encoder
+    from blockrl.encoders.state import StateEncoder
+
+    enc = build_encoder({"_target_": "blockrl.encoders.state.StateEncoder", "name": "state", "checkpoint": None,
+                         "layout": None, "num_objects": 2})
+    assert type(enc) is StateEncoder and enc.num_objects == 2 and not enc.training
+    with pytest.raises(ValueError) as err:
+        build_encoder(encoder_cfg("blockslot", "scale=tiny"))
+    assert str(err.value) == ("encoder=blockslot is an image encoder: pass encoder.checkpoint=PATH of a "
+                              "blockrl-pretrain run, or use encoder=state")
+    with pytest.raises(TypeError, match=r"^torch.nn.modules.linear.Linear is not an encoder: it needs a .layout"):
+        build_encoder({"_target_": "torch.nn.Linear", "in_features": 2, "out_features": 3})
+    torch.manual_seed(0)
+    m = small_model()
+    m.save(tmp_path / "enc.pt", step=3)
+    loaded = build_encoder({"_target_": "blockrl.encoders.build_scene_model", "checkpoint": str(tmp_path / "enc.pt"),
+                            "num_slots": 99})  # the checkpoint's config rules, not the other keys
+    assert type(loaded) is SceneModel and loaded.layout == m.layout and loaded.checkpoint_step == 3
+    assert not loaded.training and not any(p.requires_grad for p in loaded.parameters())
+    assert all(torch.equal(a, b) for a, b in zip(loaded.state_dict().values(), m.state_dict().values()))
+
+
+def test_build_encoder_applies_an_analysis_layout(tmp_path):
+    """encoder.layout=DIR adopts DIR/layout.json (position blocks); missing or misfitting files fail clearly."""
+    from blockrl.encoders import build_encoder
+    from blockrl.encoders.layout import read_layout_file, write_layout_file
+
+    torch.manual_seed(0)
+    m = small_model()
+    m.save(tmp_path / "enc.pt")
+    analysed = m.layout.with_position_blocks([1, 3])
+    write_layout_file(tmp_path / "analysis", analysed, {"position_blocks": [1, 3]})
+    assert read_layout_file(tmp_path / "analysis") == (analysed, {"position_blocks": [1, 3]})
+    for where in (tmp_path / "analysis", tmp_path / "analysis" / "layout.json"):
+        enc = build_encoder({"_target_": "x", "checkpoint": str(tmp_path / "enc.pt"), "layout": str(where)})
+        assert enc.layout == analysed and enc.layout.static_blocks == (0, 2)
+    with pytest.raises(FileNotFoundError, match=r"layout file .*nowhere/layout.json does not exist"):
+        build_encoder({"checkpoint": str(tmp_path / "enc.pt"), "layout": str(tmp_path / "nowhere")})
+    other = SlotLayout(num_slots=6, slot_dim=16, background=(0,), agent=(1,), objects=(2, 3, 4, 5), num_blocks=4)
+    write_layout_file(tmp_path / "other", other, {})
+    with pytest.raises(ValueError, match=r"has 6 slots of size 16, but the encoder \(SceneModel\) has 5 slots of "
+                                         r"size 16: it describes another encoder"):
+        build_encoder({"checkpoint": str(tmp_path / "enc.pt"), "layout": str(tmp_path / "other")})
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "layout.json").write_text('{"analysis": {}}')
+    with pytest.raises(ValueError, match="is not a blockrl-analyze layout"):
+        build_encoder({"checkpoint": str(tmp_path / "enc.pt"), "layout": str(tmp_path / "bad")})
+    # an encoder without set_layout cannot adopt a different layout
+    write_layout_file(tmp_path / "state", SlotLayout(num_slots=4, slot_dim=60, objects=(2, 3), num_blocks=4,
+                                                    position_blocks=(1,)), {})
+    with pytest.raises(TypeError, match="StateEncoder has no set_layout"):
+        build_encoder({"_target_": "blockrl.encoders.state.StateEncoder", "num_objects": 2,
+                       "layout": str(tmp_path / "state")})

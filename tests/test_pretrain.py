@@ -39,6 +39,9 @@ def test_run_writes_checkpoint_metrics_and_log(tmp_path):
     assert metrics["layout"]["num_blocks"] is None
     model = load_scene_model(tmp_path / "checkpoint.pt")
     assert isinstance(model, SceneModel) and model.checkpoint_step == 4
+    stored = load_checkpoint(tmp_path / "checkpoint.pt")["config"]  # the encoder config with its _target_
+    assert stored["_target_"] == "blockrl.encoders.build_scene_model" and stored["slot_update"] == "vanilla"
+    assert not {"name", "checkpoint", "layout"} & set(stored) and model.encoder_spec == stored
     rows = (tmp_path / "pretrain.csv").read_text().strip().splitlines()
     assert len(rows) >= 5 and "eval_psnr" in rows[0]
 
@@ -148,7 +151,7 @@ def test_ddp_two_ranks_gloo_keep_identical_weights(tmp_path):
     d = pretrain.StepData(cfg_for(tmp_path, "steps=4"), 0, 2), pretrain.StepData(cfg_for(tmp_path, "steps=4"), 1, 2)
     assert not torch.equal(d[0].scene_indices(0), d[1].scene_indices(0))
     torch.manual_seed(0)
-    init = pretrain.build_scene_model(cfg_for(tmp_path).encoder)
+    init, _ = pretrain.build_model(cfg_for(tmp_path))
     assert pretrain.weights_digest(init) != metrics["weights_digest_per_rank"][0]
 
 

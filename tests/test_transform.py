@@ -15,7 +15,7 @@ F = 3  # shape, size, color
 
 
 class FakePushEnv(EnvBase):
-    """A fast stand-in with the keys of DESIGN.md > Contracts > Environment.
+    """A fast stand-in with the observation keys of FrankaPushEnv.
 
     A point end effector moves by ``0.05 * action`` in xy; an object within 0.05 of it is pushed along.
     Images (``render=True``) are ``V`` tiny views whose pixels encode the positions, so image encoders see the

@@ -1,4 +1,4 @@
-"""``blockrl-pretrain``: train a SceneModel (``encoder=osrt|blockslot|...``) on a multi-view dataset.
+"""``blockrl-pretrain``: train a scene encoder (``encoder=osrt|blockslot|...`` or a user's) on a multi-view dataset.
 
     blockrl-pretrain encoder=blockslot data=data/franka3d-tiny scale=tiny steps=2000 out=runs/enc
     torchrun --nproc_per_node=2 -m blockrl.cli.pretrain encoder=osrt data=... out=...   # DDP (gloo/NCCL)
@@ -9,9 +9,15 @@ the loader's view/ray sampling runs under a per-step RNG seed. Together with the
 scheduler and RNG states this makes ``resume=true`` continue bit-exactly. ``data=synthetic`` trains on the
 analytic scenes of :mod:`blockrl.encoders.synthetic` (smoke tests, no dataset needed).
 
-Writes ``out/checkpoint.pt`` (atomic; loadable with :func:`blockrl.encoders.load_scene_model`), ``out/pretrain.csv``
-(+ wandb offline) and ``out/metrics.json``. A non-finite loss or gradient stops the run with a message; the last
-good checkpoint stays.
+The encoder is ``hydra.utils.instantiate(cfg.encoder)`` (``name``, ``checkpoint`` and ``layout`` are blockrl's keys,
+not the constructor's), so an encoder class of one's own trains here when its config is found, e.g. through
+``hydra.searchpath=[file://DIR]`` with ``DIR/encoder/NAME.yaml``. It needs ``loss(batch) -> dict`` (``loss`` and
+any other scalar terms to log), ``encode``, ``render(slots, ray_origins, ray_dirs, chunk=None) -> (rgb,
+slot_weights)`` and ``.layout``.
+
+Writes ``out/checkpoint.pt`` (atomic; its ``config`` is the encoder config with its ``_target_``, so
+:func:`blockrl.encoders.load_encoder` rebuilds the same class), ``out/pretrain.csv`` (+ wandb offline) and
+``out/metrics.json``. A non-finite loss or gradient stops the run with a message; the last good checkpoint stays.
 """
 from __future__ import annotations
 
@@ -20,6 +26,8 @@ import math
 import os
 import random
 import time
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import hydra
 import numpy as np
@@ -28,7 +36,7 @@ import torch.distributed as dist
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from blockrl.encoders.scene_model import SceneModel, build_scene_model
+from blockrl.encoders.checkpoint import encoder_spec, encoder_state, instantiate_encoder, load_encoder
 from blockrl.utils.io import load_checkpoint, prepare_out, save_checkpoint, write_metrics
 from blockrl.utils.logging import RunLogger
 
@@ -190,7 +198,7 @@ def weights_digest(model: torch.nn.Module) -> str:
 
 # --- evaluation --------------------------------------------------------------------------------------------
 @torch.no_grad()
-def evaluate(model: SceneModel, data: StepData, cfg: DictConfig, device, amp_dtype) -> dict:
+def evaluate(model: torch.nn.Module, data: StepData, cfg: DictConfig, device, amp_dtype) -> dict:
     """PSNR on novel views of test scenes, FG-ARI of the mixer weights (background excluded), and what shows when
     objects appear: object-only FG-ARI (background and agent excluded) and the share of object pixels whose
     strongest slot is one of the layout's object slots (for OSRT, whose slots have no roles, the layout's roles
@@ -227,7 +235,7 @@ def evaluate(model: SceneModel, data: StepData, cfg: DictConfig, device, amp_dty
 class _LossModule(torch.nn.Module):
     """What DDP wraps: its forward is the model's loss, so gradients are all-reduced during backward."""
 
-    def __init__(self, model: SceneModel) -> None:
+    def __init__(self, model: torch.nn.Module) -> None:
         super().__init__()
         self.model = model
 
@@ -255,12 +263,18 @@ def cpu_has_fast_bf16() -> bool:
     return bool({"amx_bf16", "avx512_bf16"} & set(isa_flags()))
 
 
-def run(cfg: DictConfig) -> dict:
+def _init_distributed(cfg: DictConfig) -> tuple[int, int]:
+    """``(rank, world)`` from torchrun's environment; the process group is started when there are several ranks."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     if world > 1 and not dist.is_initialized():
         backend = "nccl" if torch.cuda.is_available() and str(cfg.device) != "cpu" else "gloo"
         dist.init_process_group(backend)
+    return rank, world
+
+
+def _device(cfg: DictConfig, world: int) -> torch.device:
+    """``device`` (``auto``: CUDA when there is one; a rank's own GPU under DDP); sets the torch thread count."""
     dev = str(cfg.device)
     if dev == "auto":
         dev = "cuda" if torch.cuda.is_available() else "cpu"
@@ -272,139 +286,246 @@ def run(cfg: DictConfig) -> dict:
         torch.set_num_threads(int(cfg.threads))
     elif world > 1 and device.type == "cpu":
         torch.set_num_threads(max(1, (os.cpu_count() or 1) // world))
+    return device
+
+
+def build_model(cfg: DictConfig) -> tuple[torch.nn.Module, dict]:
+    """The encoder to pretrain and the spec its checkpoints store: ``hydra.utils.instantiate`` of ``cfg.encoder``,
+    or, with ``encoder.checkpoint=PATH``, that checkpoint's encoder (training continues from its weights)."""
+    ckpt = cfg.encoder.get("checkpoint")
+    if ckpt:
+        model = load_encoder(ckpt)
+        return model, model.encoder_spec
+    spec = encoder_spec(cfg.encoder)
+    return instantiate_encoder(spec), spec
+
+
+def _any_rank(flag: bool, run: "_Run") -> bool:
+    """``flag`` on any rank (all-reduced under DDP, so every rank takes the same branch)."""
+    bad = torch.tensor([1.0 if flag else 0.0], device=run.device)
+    if run.world > 1:
+        dist.all_reduce(bad)
+    return bad.item() > 0
+
+
+def _mask_lambdas(model) -> tuple[float, float] | None:
+    """The mask-loss weights of models that have them (SceneModel), which ``mask_start`` holds at 0 early on."""
+    if hasattr(model, "lambda_bg") and hasattr(model, "lambda_agent"):
+        return model.lambda_bg, model.lambda_agent
+    return None
+
+
+def _same_config(stored, spec: dict, model) -> bool:
+    if stored is not None and "_target_" not in stored:  # written before checkpoints kept _target_
+        return stored == getattr(model, "config", None)
+    return stored == spec
+
+
+@dataclass
+class _Run:
+    """What one rank's pretraining run holds."""
+
+    cfg: DictConfig
+    rank: int
+    world: int
+    device: torch.device
+    out: Path
+    model: torch.nn.Module
+    spec: dict
+    opt: torch.optim.Optimizer
+    sched: torch.optim.lr_scheduler.LambdaLR
+    data: StepData
+    amp_dtype: torch.dtype | None
+    start: int = 0
+    loss_mod: torch.nn.Module | None = None
+    logger: RunLogger | None = None
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+    @property
+    def ckpt_path(self) -> Path:
+        return self.out / CHECKPOINT
+
+
+@dataclass
+class _Progress:
+    """The training loop's running state (what metrics.json reports)."""
+
+    status: str = "finished"
+    ran: int = 0
+    window: list = field(default_factory=list)  # the last 50 steps' terms
+    evals: dict = field(default_factory=dict)
+    evaluated_at: int = -1  # step of the last periodic evaluation (the final one is skipped when it would repeat it)
+
+
+def _setup(cfg: DictConfig) -> _Run:
+    rank, world = _init_distributed(cfg)
+    device = _device(cfg, world)
     mask_start = int(cfg.get("mask_start") or 0)
     if mask_start < 0:  # checked before out/ is touched
         raise ValueError(f"mask_start must be >= 0 (a step), got {mask_start}")
     out = prepare_out(cfg.out)
-    main = rank == 0
     torch.manual_seed(int(cfg.seed))  # same init on every rank (DDP also broadcasts rank 0's weights)
-    model = build_scene_model(cfg.encoder).to(device)
-    if model.encoder.channels_last:
+    model, spec = build_model(cfg)
+    model = model.to(device)
+    if getattr(getattr(model, "encoder", None), "channels_last", False):
         model.encoder.stem.to(memory_format=torch.channels_last)
     opt = make_optimizer(cfg, model)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(cfg))
-    data = StepData(cfg, rank, world)
-    amp_dtype = _amp_dtype(cfg, device)
-    ckpt_path = out / CHECKPOINT
-    start = 0
-    if bool(cfg.resume) and ckpt_path.exists():
-        state = load_checkpoint(ckpt_path, map_location=device)
-        if state.get("config") != model.config:
-            raise ValueError(f"resume: {ckpt_path} was trained with another encoder config; use a new out= or "
-                             f"resume=false.\n checkpoint: {state.get('config')}\n now: {model.config}")
-        model.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        sched.load_state_dict(state["scheduler"])
-        _set_rng_state(state["rng"][rank] if rank < len(state["rng"]) else state["rng"][0])
-        start = int(state["step"])
-        if main:
-            print(f"[blockrl-pretrain] resumed from {ckpt_path} at step {start}")
-    elif bool(cfg.resume) and main:
-        print(f"[blockrl-pretrain] resume=true but {ckpt_path} does not exist: starting from scratch")
+    run = _Run(cfg, rank, world, device, out, model, spec, opt, torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(cfg)),
+               StepData(cfg, rank, world), _amp_dtype(cfg, device))
+    run.start = _resume(run)
     loss_mod: torch.nn.Module = _LossModule(model)
     if world > 1:
         loss_mod = torch.nn.parallel.DistributedDataParallel(
             loss_mod, device_ids=[device.index] if device.type == "cuda" else None)
-    if bool(cfg.compile):
-        loss_mod = torch.compile(loss_mod)
-    logger = RunLogger(out, "pretrain", OmegaConf.to_container(cfg, resolve=True), use_wandb=bool(cfg.wandb),
-                       resume=start > 0) if main else None
-    if logger is not None and start > 0:
-        logger.truncate(start)  # rows after the checkpoint are logged again by this run
+    run.loss_mod = torch.compile(loss_mod) if bool(cfg.compile) else loss_mod
+    if run.main:
+        run.logger = RunLogger(out, "pretrain", OmegaConf.to_container(cfg, resolve=True), use_wandb=bool(cfg.wandb),
+                               resume=run.start > 0)
+        if run.start > 0:
+            run.logger.truncate(run.start)  # rows after the checkpoint are logged again by this run
+    return run
 
-    def save(step: int) -> None:
-        rngs = [_rng_state()]
-        if world > 1:
-            gathered = [None] * world
-            dist.all_gather_object(gathered, rngs[0])
-            rngs = gathered
-        if main:
-            save_checkpoint(ckpt_path, {**model.checkpoint_state(step), "optimizer": opt.state_dict(),
-                                        "scheduler": sched.state_dict(), "rng": rngs,
-                                        "pretrain_config": OmegaConf.to_container(cfg, resolve=True)})
 
-    steps, status, last = int(cfg.steps), "finished", {}
-    window: list[dict] = []
-    t0, ran = time.perf_counter(), 0
-    evals: dict = {}
-    evaluated_at = -1  # step of the last periodic evaluation (the final one is skipped when it would repeat it)
-    gnorm = torch.zeros(())
-    bar = tqdm(range(start, steps), initial=start, total=steps, desc="pretrain", disable=not main or not cfg.progress)
-    mask_lambdas = (model.lambda_bg, model.lambda_agent)
+def _resume(run: _Run) -> int:
+    """``resume=true``: load model, optimiser, scheduler and RNG states from ``out/checkpoint.pt``; the step."""
+    path = run.ckpt_path
+    if not bool(run.cfg.resume):
+        return 0
+    if not path.exists():
+        if run.main:
+            print(f"[blockrl-pretrain] resume=true but {path} does not exist: starting from scratch")
+        return 0
+    state = load_checkpoint(path, map_location=run.device)
+    if not _same_config(state.get("config"), run.spec, run.model):
+        raise ValueError(f"resume: {path} was trained with another encoder config; use a new out= or "
+                         f"resume=false.\n checkpoint: {state.get('config')}\n now: {run.spec}")
+    run.model.load_state_dict(state["model"])
+    run.opt.load_state_dict(state["optimizer"])
+    run.sched.load_state_dict(state["scheduler"])
+    _set_rng_state(state["rng"][run.rank] if run.rank < len(state["rng"]) else state["rng"][0])
+    if run.main:
+        print(f"[blockrl-pretrain] resumed from {path} at step {int(state['step'])}")
+    return int(state["step"])
+
+
+def _save(run: _Run, step: int) -> None:
+    """Checkpoint (rank 0 writes; every rank's RNG state is kept, so resuming is exact per rank)."""
+    rngs = [_rng_state()]
+    if run.world > 1:
+        gathered = [None] * run.world
+        dist.all_gather_object(gathered, rngs[0])
+        rngs = gathered
+    if run.main:
+        save_checkpoint(run.ckpt_path, encoder_state(
+            run.model, run.spec, step, optimizer=run.opt.state_dict(), scheduler=run.sched.state_dict(), rng=rngs,
+            pretrain_config=OmegaConf.to_container(run.cfg, resolve=True)))
+
+
+def _nonfinite(run: _Run, step: int, loss: torch.Tensor, p: _Progress) -> NonFiniteLossError:
+    p.status = "stopped_nonfinite"
+    path = run.ckpt_path
+    msg = (f"non-finite loss/gradient at step {step} (loss={loss.item()}); training stopped. The last good "
+           f"checkpoint {path if path.exists() else '(none written yet)'} is kept; try a lower "
+           f"optim.lr, optim.grad_clip>0 or amp=none")
+    if run.main:
+        write_metrics(run.out, {"status": p.status, "step": step, "message": msg, **p.evals})
+    if run.logger:
+        run.logger.close()
+    return NonFiniteLossError(msg)
+
+
+def _step(run: _Run, step: int, p: _Progress) -> dict:
+    """One optimisation step; its logged terms (with ``lr`` and ``grad_norm``)."""
+    batch = _to(run.data.train_batch(step), run.device)
+    amp = run.amp_dtype
+    with torch.autocast(run.device.type, dtype=amp or torch.float32, enabled=amp is not None):
+        terms = run.loss_mod(batch)
+    loss = terms["loss"]
+    bad = _any_rank(not bool(torch.isfinite(loss.detach())), run)
+    if not bad:
+        run.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        clip = float(run.cfg.optim.grad_clip or 0)
+        gnorm = torch.nn.utils.clip_grad_norm_(run.model.parameters(), clip if clip > 0 else float("inf"))
+        bad = _any_rank(not bool(torch.isfinite(gnorm)), run)
+    if bad:
+        raise _nonfinite(run, step, loss, p)
+    run.opt.step()
+    run.sched.step()
+    last = {k: float(v.detach()) for k, v in terms.items()}
+    last.update(lr=run.sched.get_last_lr()[0], grad_norm=float(gnorm))
+    return last
+
+
+def _train(run: _Run) -> _Progress:
+    """Steps ``start..steps`` (or to ``stop_at``): logging, periodic evaluations and checkpoints."""
+    cfg, p = run.cfg, _Progress()
+    steps, mask_start = int(cfg.steps), int(cfg.get("mask_start") or 0)
+    lambdas = _mask_lambdas(run.model)
+    bar = tqdm(range(run.start, steps), initial=run.start, total=steps, desc="pretrain",
+               disable=not run.main or not cfg.progress)
     for step in bar:
-        # mask losses join at mask_start (a function of the step alone, so resuming stays exact)
-        model.lambda_bg, model.lambda_agent = mask_lambdas if step >= mask_start else (0.0, 0.0)
-        batch = _to(data.train_batch(step), device)
-        with torch.autocast(device.type, dtype=amp_dtype or torch.float32, enabled=amp_dtype is not None):
-            terms = loss_mod(batch)
-        loss = terms["loss"]
-        bad = torch.tensor([0.0 if torch.isfinite(loss.detach()) else 1.0], device=device)
-        if world > 1:
-            dist.all_reduce(bad)
-        if bad.item() == 0:
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            clip = float(cfg.optim.grad_clip or 0)
-            gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), clip if clip > 0 else float("inf"))
-            bad = torch.tensor([0.0 if torch.isfinite(gnorm) else 1.0], device=device)
-            if world > 1:
-                dist.all_reduce(bad)
-        if bad.item() > 0:
-            status = "stopped_nonfinite"
-            msg = (f"non-finite loss/gradient at step {step} (loss={loss.item()}); training stopped. The last good "
-                   f"checkpoint {ckpt_path if ckpt_path.exists() else '(none written yet)'} is kept; try a lower "
-                   f"optim.lr, optim.grad_clip>0 or amp=none")
-            if main:
-                write_metrics(out, {"status": status, "step": step, "message": msg, **evals})
-            if logger:
-                logger.close()
-            raise NonFiniteLossError(msg)
-        opt.step()
-        sched.step()
-        ran += 1
-        last = {k: float(v.detach()) for k, v in terms.items()}
-        last.update(lr=sched.get_last_lr()[0], grad_norm=float(gnorm))
-        window.append(last)
-        window = window[-50:]
+        if lambdas is not None:  # mask losses join at mask_start (a function of the step: resuming stays exact)
+            run.model.lambda_bg, run.model.lambda_agent = lambdas if step >= mask_start else (0.0, 0.0)
+        last = _step(run, step, p)
+        p.ran += 1
+        p.window = (p.window + [last])[-50:]
         done = step + 1
-        if main and (done % int(cfg.log_every) == 0 or done == steps):
-            logger.log(last, done)
-            bar.set_postfix(loss=f"{last['loss']:.4f}", psnr=f"{last['psnr']:.2f}")
-        if int(cfg.eval_every) > 0 and (done % int(cfg.eval_every) == 0) and done != steps and main:
-            evals = evaluate(model, data, cfg, device, amp_dtype)
-            logger.log(evals, done)
-            evaluated_at = done
+        if run.main and (done % int(cfg.log_every) == 0 or done == steps):
+            run.logger.log(last, done)
+            bar.set_postfix(loss=f"{last['loss']:.4f}", psnr=f"{last.get('psnr', float('nan')):.2f}")
+        if int(cfg.eval_every) > 0 and (done % int(cfg.eval_every) == 0) and done != steps and run.main:
+            p.evals = evaluate(run.model, run.data, cfg, run.device, run.amp_dtype)
+            run.logger.log(p.evals, done)
+            p.evaluated_at = done
         stop_here = cfg.get("stop_at") is not None and done >= int(cfg.stop_at)
         if (int(cfg.ckpt_every) > 0 and done % int(cfg.ckpt_every) == 0) or done == steps or stop_here:
-            save(done)
+            _save(run, done)
         if stop_here:
-            status = "stopped_at"
+            p.status = "stopped_at"
             break
-    model.lambda_bg, model.lambda_agent = mask_lambdas
-    wall = time.perf_counter() - t0
-    digest = weights_digest(model)
-    digests = [digest]
-    if world > 1:
-        digests = [None] * world
-        dist.all_gather_object(digests, digest)
+    if lambdas is not None:
+        run.model.lambda_bg, run.model.lambda_agent = lambdas
+    return p
+
+
+def _finish(run: _Run, p: _Progress, wall: float) -> dict:
+    """The final evaluation (unless the last step was just evaluated) and ``metrics.json`` (rank 0)."""
+    cfg, model = run.cfg, run.model
+    digests = [weights_digest(model)]
+    if run.world > 1:
+        mine, digests = digests[0], [None] * run.world
+        dist.all_gather_object(digests, mine)
     metrics: dict = {}
-    if main:
-        if start + ran > 0 and evaluated_at != start + ran:  # the step it stopped at (stop_at), not cfg.steps
-            evals = evaluate(model, data, cfg, device, amp_dtype)
-            logger.log(evals, start + ran)
-        mean = {f"train_{k}": float(np.mean([w[k] for w in window])) for k in (window[0] if window else {})}
-        metrics = {"status": status, "step": start + ran, "encoder": str(cfg.encoder.get("name", "?")),
-                   "scale": str(cfg.scale.get("name", "?")), **mean, **evals,
-                   "steps_per_s": ran / wall if wall > 0 else 0.0, "wall_s": wall, "world_size": world,
-                   "amp": str(amp_dtype).replace("torch.", "") if amp_dtype else "none",
-                   "num_params": sum(p.numel() for p in model.parameters()),
-                   "checkpoint": str(ckpt_path), "weights_digest_per_rank": digests,
+    if run.main:
+        end = run.start + p.ran
+        if end > 0 and p.evaluated_at != end:  # the step it stopped at (stop_at), not cfg.steps
+            p.evals = evaluate(model, run.data, cfg, run.device, run.amp_dtype)
+            run.logger.log(p.evals, end)
+        mean = {f"train_{k}": float(np.mean([w[k] for w in p.window])) for k in (p.window[0] if p.window else {})}
+        metrics = {"status": p.status, "step": end, "encoder": str(cfg.encoder.get("name", "?")),
+                   "scale": str(cfg.scale.get("name", "?")), **mean, **p.evals,
+                   "steps_per_s": p.ran / wall if wall > 0 else 0.0, "wall_s": wall, "world_size": run.world,
+                   "amp": str(run.amp_dtype).replace("torch.", "") if run.amp_dtype else "none",
+                   "num_params": sum(q.numel() for q in model.parameters()),
+                   "checkpoint": str(run.ckpt_path), "weights_digest_per_rank": digests,
                    "ranks_identical": len(set(digests)) == 1, "layout": model.layout.to_dict()}
-        write_metrics(out, metrics)
-        logger.close()
-    if world > 1:
+        write_metrics(run.out, metrics)
+        run.logger.close()
+    if run.world > 1:
         dist.barrier()
     return metrics
+
+
+def run(cfg: DictConfig) -> dict:
+    """One pretraining run (see the module doc); the metrics that ``out/metrics.json`` holds (rank 0)."""
+    r = _setup(cfg)
+    t0 = time.perf_counter()
+    progress = _train(r)
+    return _finish(r, progress, time.perf_counter() - t0)
 
 
 @hydra.main(config_path="../conf", config_name="pretrain", version_base="1.3")

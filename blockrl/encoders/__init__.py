@@ -15,10 +15,21 @@ API (other parts code against this):
     - ``loss(batch) -> dict(loss, recon, mask_bg, mask_agent, psnr)`` on a :func:`blockrl.data.make_loader` batch
       (``input_pixels, input_extrinsics, input_intrinsics, target_origins, target_dirs, target_rgb, target_seg``).
     - ``config`` (plain dict of constructor args), ``save(path, step=0, analysis=None)``.
-- :func:`build_scene_model(cfg, **overrides)`: from a dict/DictConfig (``_target_`` of ``conf/encoder/*.yaml``);
-  ``checkpoint: PATH`` loads a pretrained model.
-- :func:`load_scene_model(path) -> SceneModel`: checkpoint dict ``{config, model, layout, step, [analysis]}``
-  (``blockrl.utils.io``, ``weights_only=True``); a mismatched or corrupt checkpoint raises ``ValueError``.
+- :func:`build_scene_model(cfg, **overrides)`: the ``_target_`` of ``conf/encoder/*.yaml`` (dict/DictConfig);
+  ``checkpoint: PATH`` loads a pretrained encoder instead.
+- :func:`load_encoder(path)` (alias ``load_scene_model``): checkpoint dict ``{config, model, layout, step,
+  [analysis]}`` (``blockrl.utils.io``, ``weights_only=True``) whose ``config`` keeps its ``_target_``, so the
+  stored class is rebuilt, a user's own included; configs without ``_target_`` (older checkpoints) load as
+  SceneModel. A mismatched or corrupt checkpoint raises ``ValueError``. See :mod:`.checkpoint`.
+- :func:`build_encoder(enc_cfg)`: the frozen encoder of an RL run: ``checkpoint: PATH`` loads it, else the
+  config is instantiated (``encoder=state``); ``layout: PATH`` adopts the ``layout.json`` of a
+  ``blockrl-analyze`` run (:mod:`.build`).
+- :class:`~blockrl.encoders.transform.EncoderTransform`: any such encoder as a TorchRL transform.
+
+Any module can be an encoder: RL needs ``.layout`` and ``encode(pixels, cam_extrinsics, cam_intrinsics)`` (image)
+or ``encode_state``/``encode_goal`` (state); ``blockrl-pretrain`` also needs ``loss(batch) -> dict(loss, ...)``
+and ``render(slots, ray_origins, ray_dirs, chunk=None) -> (rgb, slot_weights)``, and adopting an analysed layout
+needs ``set_layout(layout)``.
 
 Configs (``conf/encoder/``): ``osrt`` (OSRT baseline), ``blockslot`` (ours), ``blockslot_vanilla`` and
 ``blockslot_allblock`` (App. B.4 ablations), ``setlatent`` (non-object-centric baseline); M, K and the mask-loss
@@ -28,7 +39,10 @@ Parts: :mod:`.ray_encoding` (sin/cos octaves), :mod:`.srt` (conv stem + transfor
 :mod:`.block_slot` (Eq. 6/7, concept memory), :mod:`.decoder` (Slot Mixer), :mod:`.baselines` (naive variants
 for benchmarks), :mod:`.synthetic` (analytic scenes for tests).
 """
+from blockrl.encoders.build import build_encoder
+from blockrl.encoders.checkpoint import load_encoder
 from blockrl.encoders.layout import SlotLayout
 from blockrl.encoders.scene_model import SLOT_UPDATES, SceneModel, build_scene_model, load_scene_model
 
-__all__ = ["SLOT_UPDATES", "SceneModel", "SlotLayout", "build_scene_model", "load_scene_model"]
+__all__ = ["SLOT_UPDATES", "SceneModel", "SlotLayout", "build_encoder", "build_scene_model", "load_encoder",
+           "load_scene_model"]

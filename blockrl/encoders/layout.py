@@ -1,7 +1,16 @@
-"""Which slot is what: the contract between encoders and policies (DESIGN.md > Scene model)."""
+"""Which slot is what: the contract between encoders and policies, and the ``layout.json`` that carries it.
+
+``blockrl-analyze`` writes the layout it finds (the position blocks) to ``OUT/layout.json`` in its own output
+folder; ``blockrl-train encoder.layout=OUT`` reads it back (:func:`read_layout_file`).
+"""
 from __future__ import annotations
 
+import json
+import os
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+LAYOUT_FILE = "layout.json"
 
 
 @dataclass(frozen=True)
@@ -58,3 +67,26 @@ class SlotLayout:
             if k in d:
                 d[k] = tuple(int(i) for i in d[k])
         return cls(**d)
+
+
+def write_layout_file(out_dir: str | os.PathLike, layout: SlotLayout, analysis: dict) -> Path:
+    """Write ``out_dir/layout.json``: ``{"layout": layout.to_dict(), "analysis": analysis}`` (atomically)."""
+    from blockrl.utils.io import atomic_write_json
+
+    path = Path(out_dir) / LAYOUT_FILE
+    atomic_write_json(path, {"layout": layout.to_dict(), "analysis": analysis})
+    return path
+
+
+def read_layout_file(path: str | os.PathLike) -> tuple[SlotLayout, dict]:
+    """``(layout, analysis)`` from a ``layout.json`` or the analysis folder holding one; clear errors otherwise."""
+    path = Path(path).expanduser()
+    file = path if path.suffix == ".json" else path / LAYOUT_FILE
+    if not file.is_file():
+        raise FileNotFoundError(f"layout file {file} does not exist: pass the output folder of a blockrl-analyze run "
+                                f"(or its {LAYOUT_FILE})")
+    try:
+        data = json.loads(file.read_text())
+        return SlotLayout.from_dict(data["layout"]), dict(data.get("analysis") or {})
+    except (ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"layout file {file} is not a blockrl-analyze layout ({type(e).__name__}: {e})") from e

@@ -4,8 +4,9 @@ One class covers ``encoder=osrt`` (``slot_update="vanilla"``, no mask losses), `
 (``slot_update="blockslot"``: Eq. 6/7 updates, mask losses Eq. 4/5) and the App. B.4 ablations
 (``slot_update="vanilla"`` with mask losses; ``slot_update="all_blockslot"``; ``num_blocks``, ``num_prototypes``,
 ``lambda_bg``/``lambda_agent``) and a non-object-centric baseline (``encoder=setlatent``: ``slot_competition=False``,
-a set of latents by plain cross-attention, no slot competition). The constructor's keyword arguments are the whole model config: they are what
-a checkpoint stores and what :func:`build_scene_model` accepts.
+a set of latents by plain cross-attention, no slot competition). The constructor's keyword arguments are the
+whole model config: they are what a checkpoint stores (with ``_target_``) and what :func:`build_scene_model`
+accepts.
 """
 from __future__ import annotations
 
@@ -18,11 +19,13 @@ import torch.nn.functional as F
 from torch import nn
 
 from blockrl.encoders.block_slot import BlockSlotUpdate
+from blockrl.encoders.checkpoint import SCENE_MODEL_TARGET, apply_layout, encoder_state, load_encoder
+from blockrl.encoders.checkpoint import plain as _plain
 from blockrl.encoders.decoder import build_decoder
-from blockrl.encoders.layout import SlotLayout
+from blockrl.encoders.layout import SlotLayout, read_layout_file
 from blockrl.encoders.slot_attention import SlotAttention, VanillaUpdate
 from blockrl.encoders.srt import SRTEncoder
-from blockrl.utils.io import load_checkpoint, save_checkpoint
+from blockrl.utils.io import save_checkpoint
 
 SLOT_UPDATES = ("vanilla", "blockslot", "all_blockslot")
 MASK_LOSSES = ("paper", "bce", "balanced")
@@ -166,10 +169,9 @@ class SceneModel(nn.Module):
 
     # checkpoints ------------------------------------------------------------------------------------------
     def checkpoint_state(self, step: int = 0, analysis: dict | None = None) -> dict:
-        state = {"config": self.config, "model": self.state_dict(), "layout": self._layout.to_dict(), "step": int(step)}
-        if analysis is not None:
-            state["analysis"] = analysis
-        return state
+        """``{config: {_target_: SceneModel, **config}, model, layout, step, [analysis]}`` (see :mod:`.checkpoint`)."""
+        extra = {} if analysis is None else {"analysis": analysis}
+        return encoder_state(self, {"_target_": SCENE_MODEL_TARGET, **self.config}, step, **extra)
 
     def save(self, path: str | os.PathLike, step: int = 0, analysis: dict | None = None, **extra) -> None:
         save_checkpoint(path, {**self.checkpoint_state(step, analysis), **extra})
@@ -186,52 +188,28 @@ def _balanced_mean(err: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
     return 0.5 * (inside + outside)
 
 
-def _plain(obj: Any) -> Any:
-    try:
-        from omegaconf import DictConfig, ListConfig, OmegaConf
-
-        if isinstance(obj, (DictConfig, ListConfig)):
-            return OmegaConf.to_container(obj, resolve=True)
-    except ImportError:  # pragma: no cover
-        pass
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    return obj
-
-
 def build_scene_model(cfg: Any = None, **overrides) -> SceneModel:
-    """A SceneModel from a config (dict / DictConfig / Hydra node) and keyword overrides.
+    """A SceneModel from a config (dict / DictConfig / Hydra node) and keyword overrides: the ``_target_`` of
+    ``conf/encoder/*.yaml``, so ``hydra.utils.instantiate`` of those configs lands here.
 
-    Keys ``_target_`` and ``name`` are ignored; ``checkpoint: PATH`` loads that pretrained model instead (the
-    ``encoder.checkpoint=...`` of ``blockrl-train``). Unknown keys raise, naming the allowed ones.
+    ``name`` is ignored; ``checkpoint: PATH`` loads that checkpoint's encoder instead (:func:`load_encoder`);
+    ``layout: PATH`` (an analysis folder or its ``layout.json``) is then adopted. Unknown keys raise, naming the
+    allowed ones.
     """
     c = {**(_plain(cfg) or {}), **_plain(overrides)}
     for k in ("_target_", "_recursive_", "_convert_", "name"):
         c.pop(k, None)
-    ckpt = c.pop("checkpoint", None)
-    if ckpt:
-        return load_scene_model(ckpt)
+    ckpt, layout = c.pop("checkpoint", None), c.pop("layout", None)
     unknown = sorted(set(c) - set(_ARGS))
-    if unknown:
-        raise ValueError(f"unknown scene-model config keys {unknown}; allowed: {_ARGS} (+ checkpoint, name)")
-    return SceneModel(**c)
-
-
-def load_scene_model(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> SceneModel:
-    """Rebuild a SceneModel from a checkpoint written by :meth:`SceneModel.save` or ``blockrl-pretrain``."""
-    state = load_checkpoint(path, map_location=map_location)
-    missing = [k for k in ("config", "model", "layout") if k not in state]
-    if missing:
-        raise ValueError(f"checkpoint {path} is not a scene-model checkpoint: it lacks {missing} "
-                         f"(has {sorted(state)})")
-    try:
-        model = build_scene_model(state["config"])
-        model.load_state_dict(state["model"])
-        model.set_layout(SlotLayout.from_dict(state["layout"]))
-    except (RuntimeError, ValueError, TypeError) as e:
-        raise ValueError(f"checkpoint {path} does not match its scene-model config: {e}") from e
-    model.checkpoint_step = int(state.get("step", 0))
-    model.analysis = state.get("analysis")
+    if unknown and not ckpt:
+        raise ValueError(f"unknown scene-model config keys {unknown}; allowed: {_ARGS} (+ checkpoint, layout, name)")
+    model = load_encoder(ckpt) if ckpt else SceneModel(**c)
+    if layout:
+        apply_layout(model, read_layout_file(layout)[0], f"layout={layout}")
     return model
+
+
+def load_scene_model(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> torch.nn.Module:
+    """The encoder of a checkpoint written by :meth:`SceneModel.save` or ``blockrl-pretrain``: the class its
+    config's ``_target_`` names (a SceneModel for blockrl's encoders and for checkpoints without ``_target_``)."""
+    return load_encoder(path, map_location=map_location)

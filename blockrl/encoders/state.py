@@ -29,7 +29,7 @@ call (or a ``goal_ee_pos`` env key through ``encode_tensordict``) for an env who
 
 ``visible_objects=N`` (default: all) zeroes the slots of every object after the first N, in the state and the
 goal: the policy does not see them although they are in the scene and in the reward. An ablation for measuring
-what a distractor's mere presence in the input costs a policy (README > RL that learns, 2-object probes).
+what a distractor's mere presence in the input costs a policy (2-object push with one object hidden).
 """
 from __future__ import annotations
 

@@ -1,16 +1,17 @@
 """The frozen encoder as a TorchRL ``Transform``: env observations -> ``slots`` and ``goal_slots``.
 
-Why a ``Transform`` subclass and not ``ModuleTransform``: the latter does not run at reset (shared/NOTES.md),
-and the goal must be encoded exactly there, once per episode. Goal slots are then carried from the root
-tensordict to ``next`` at every step (stateless, so batched envs, partial resets and collectors just work).
+Why a ``Transform`` subclass and not ``ModuleTransform``: the latter does not run at reset, and the goal must be
+encoded exactly there, once per episode. Goal slots are then carried from the root tensordict to ``next`` at
+every step (stateless, so batched envs, partial resets and collectors just work).
 
-Two kinds of frozen encoder are accepted:
+Any module with a ``.layout`` (:class:`~blockrl.encoders.layout.SlotLayout`) is accepted, of one of two kinds:
 
-- an image :class:`SceneModel` (``encode(pixels [B,V,H,W,3], cam_extrinsics [B,V,4,4], cam_intrinsics [B,V,3,3])
-  -> [B,N,D]``): current slots from ``pixels``, goal slots from ``goal_pixels`` (the same cameras on the goal
-  scene). ``views`` picks the input views (``None``: all the env renders; ``[i]``: a single view; random unseen
-  cameras are the env's job, ``cameras="random:N"``);
-- the oracle :class:`StateEncoder` (``encode_state`` / ``encode_goal``): slots from ground-truth positions and
+- image (``encode(pixels [B,V,H,W,3], cam_extrinsics [B,V,4,4], cam_intrinsics [B,V,3,3]) -> [B,N,D]``, e.g.
+  a pretrained :class:`SceneModel` or a user's encoder): current slots from ``pixels``, goal slots from
+  ``goal_pixels`` (the same cameras on the goal scene). ``views`` picks the input views (``None``: all the env
+  renders; ``[i]``: a single view; random unseen cameras are the env's job, ``cameras="random:N"``);
+- state (``encode_state(object_pos, object_factors, ee_pos)`` / ``encode_goal(desired_goal, object_factors,
+  object_pos, goal_ee_pos)``, e.g. the oracle :class:`StateEncoder`): slots from ground-truth positions and
   factors, goal slots from ``desired_goal``.
 
 Images (``pixels``, ``goal_pixels``, ``segmentation``) are removed from the output (``drop_keys``) so that
@@ -44,7 +45,7 @@ class EncoderTransform(Transform):
     """Writes ``slots`` (every step) and ``goal_slots`` (at reset, then carried) from a frozen encoder.
 
     Args:
-        encoder: a SceneModel or StateEncoder (set to eval mode, gradients off); must expose ``.layout``.
+        encoder: any image or state encoder (see the module doc; set to eval mode, gradients off).
         views: view indices fed to an image encoder (``None``: all).
         drop_keys: observation keys removed from the output (default: the images).
         out_keys: names of the slot and goal-slot entries.

@@ -1,9 +1,12 @@
 # encoder=blockslot_allblock: App. B.4 ablation: every slot (bg and agent too) block-slot updated, with the mask losses.
-# Instantiate with hydra.utils.instantiate(cfg.encoder) -> blockrl.encoders.SceneModel;
-# encoder.checkpoint=PATH loads a pretrained model instead. clevr3d (no robot): encoder.num_agent_slots=0 encoder.num_slots=4
+# Built by hydra.utils.instantiate (name, checkpoint, layout are blockrl's keys) -> blockrl.encoders.SceneModel.
+# RL: encoder.checkpoint=PATH (a blockrl-pretrain checkpoint) loads the pretrained model, rebuilt through the
+# _target_ stored in it; encoder.layout=DIR (a blockrl-analyze output folder) adopts the layout found there
+# (position blocks, which policy=bt reads). clevr3d (no robot): encoder.num_agent_slots=0 encoder.num_slots=4
 _target_: blockrl.encoders.build_scene_model
 name: blockslot_allblock
 checkpoint: null
+layout: null
 num_slots: ${scale.encoder.num_slots}
 slot_dim: ${scale.encoder.slot_dim}
 num_agent_slots: 1
