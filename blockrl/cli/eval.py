@@ -20,7 +20,9 @@ from typing import Any
 import torch
 
 from blockrl.encoders.transform import encoder_kind
-from blockrl.cli.train import build_encoder, evaluate, horizon_for, make_env
+from blockrl.encoders import build_encoder
+from blockrl.rl.envs import horizon_for, make_env
+from blockrl.rl.evaluation import evaluate
 
 VIEW_SETTINGS = ("id_multi", "ood_multi", "id_single", "ood_single")
 VIEW_LABELS = {"id_multi": "ID Multi-View", "ood_multi": "OOD Multi-View", "id_single": "ID Single-View",
