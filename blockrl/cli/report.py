@@ -13,13 +13,22 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-import hydra
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from blockrl.utils.cli import hydra_main
+from blockrl.utils.errors import UserError
 from blockrl.utils.io import atomic_write_bytes, prepare_out, write_metrics
 
 FIGURE_SUFFIXES = (".png", ".gif", ".mp4")
 _SKIP_DIRS = {".hydra", "wandb", "__pycache__"}
+
+
+class MissingRunError(UserError, FileNotFoundError):
+    """A run folder (or its metrics.json) that does not exist."""
+
+
+class RunFormatError(UserError, ValueError):
+    """A run folder whose metrics.json or config cannot be read."""
 
 
 def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
@@ -59,16 +68,21 @@ def load_run(run: str | Path) -> dict[str, Any]:
     """A run's metrics, config and files; a folder without metrics.json is an error naming it."""
     run = Path(run)
     if not run.is_dir():
-        raise FileNotFoundError(f"run folder {run} does not exist")
+        raise MissingRunError(f"run folder {run} does not exist")
     metrics_path = run / "metrics.json"
     if not metrics_path.is_file():
-        raise FileNotFoundError(f"run folder {run} has no metrics.json (did the run finish?)")
+        raise MissingRunError(f"run folder {run} has no metrics.json (did the run finish?)")
     try:
         metrics = json.loads(metrics_path.read_text())
     except json.JSONDecodeError as e:
-        raise ValueError(f"{metrics_path} is not valid JSON: {e}") from e
+        raise RunFormatError(f"{metrics_path} is not valid JSON: {e}") from e
+    if not isinstance(metrics, dict):
+        raise RunFormatError(f"{metrics_path} holds a {type(metrics).__name__}, not a JSON object of metrics")
     cfg_path = run / ".hydra" / "config.yaml"
-    config = OmegaConf.to_container(OmegaConf.load(cfg_path)) if cfg_path.is_file() else None
+    try:
+        config = OmegaConf.to_container(OmegaConf.load(cfg_path)) if cfg_path.is_file() else None
+    except Exception as e:  # noqa: BLE001 - yaml and OmegaConf errors alike: the file is not a readable config
+        raise RunFormatError(f"{cfg_path} is not a readable config ({type(e).__name__})") from e
     tables = [p for p in _run_files(run, (".md",))]
     return {"path": run, "metrics": metrics, "config": config, "tables": tables,
             "figures": _run_files(run, FIGURE_SUFFIXES)}
@@ -129,15 +143,19 @@ def build_report(runs: list[str | Path], out: str | Path, copy_figures: bool = T
     return combined
 
 
-@hydra.main(config_path="../conf", config_name="report", version_base="1.3")
-def main(cfg: DictConfig) -> None:
+def run(cfg: DictConfig) -> dict[str, Any]:
+    """The ``blockrl-report`` job: ``cfg.runs`` (one folder or a list) into ``cfg.out``."""
     runs = cfg.runs
     if isinstance(runs, str):
         runs = [runs]
     if not isinstance(runs, (list, ListConfig)) or not runs:
-        raise ValueError(f"runs must be a non-empty list of run folders, got {runs!r}")
-    build_report(list(runs), cfg.out, copy_figures=cfg.copy_figures)
+        raise RunFormatError(f"runs must be a non-empty list of run folders, got {runs!r}")
+    combined = build_report(list(runs), cfg.out, copy_figures=cfg.copy_figures)
     print(f"[blockrl-report] wrote {Path(cfg.out) / 'report.md'}")
+    return combined
+
+
+main = hydra_main("report", run)
 
 
 if __name__ == "__main__":

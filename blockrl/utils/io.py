@@ -1,26 +1,140 @@
-"""Output folders, atomic writes and checkpoints shared by every entry point."""
+"""Output folders, atomic writes and checkpoints shared by every entry point.
+
+An output folder that holds a run (:data:`RUN_FILES`: a finished run's ``metrics.json``, a ``checkpoint.pt``, or
+the :data:`MARKER` every tool writes when it starts) is never written into by accident: :func:`guard_out` asks
+for ``resume=true`` (continue it) or ``overwrite=true`` (empty it first, only for a run of the same tool). Torch is
+imported only by the functions that need it, so importing this module is cheap.
+"""
 from __future__ import annotations
 
+import io
 import json
 import os
+import re
+import shutil
+import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
-import torch
+from blockrl.utils.errors import CheckpointError, ConfigError, MissingCheckpointError, OutputError
+
+MARKER = ".blockrl-run"  # JSON {tool, started, argv}: a tool started a run in this folder
+RUN_FILES = ("metrics.json", "checkpoint.pt", MARKER)  # any of these: the folder holds a run
+# what an interrupted atomic write leaves: ".<name>.<8 random characters>.tmp" (tempfile.mkstemp)
+STALE_TMP = re.compile(r"\..+\.[A-Za-z0-9_]{8}\.tmp")
+
+
+def _out_path(out: str | os.PathLike | None) -> Path:
+    if out is None or str(out) in ("", "???"):
+        raise OutputError("out=DIR is required: the folder where this command writes its results")
+    path = Path(out).expanduser().resolve()
+    if path.exists() and not path.is_dir():
+        raise OutputError(f"out={out} is a file, not a folder: give out= a folder (new or a run of this tool)")
+    return path
 
 
 def prepare_out(out: str | os.PathLike | None) -> Path:
-    """The entry point's output folder (``out=DIR``), created if missing."""
-    if out is None or str(out) == "" or str(out) == "???":
-        raise ValueError("out=DIR is required: the folder where this command writes its results")
-    path = Path(out).expanduser().resolve()
+    """The entry point's output folder (``out=DIR``), created if missing; a file there is an error.
+
+    The resume/overwrite rules are :func:`guard_out`'s, applied by :func:`blockrl.utils.cli.hydra_main` before
+    the tool starts."""
+    path = _out_path(out)
     path.mkdir(parents=True, exist_ok=True)
     return path
 
 
+def run_tool(path: str | os.PathLike) -> str | None:
+    """The tool whose run ``path`` holds: ``"train"``, ... (its marker), ``"?"`` for a run without a marker,
+    ``None`` when the folder holds no run."""
+    path = Path(path)
+    if not path.is_dir() or not any((path / f).exists() for f in RUN_FILES):
+        return None
+    try:
+        return str(json.loads((path / MARKER).read_text()).get("tool") or "?")
+    except (OSError, ValueError, AttributeError):
+        return "?"
+
+
+def guard_out(out, tool: str, *, resume: bool = False, overwrite: bool = False,
+              resume_file: str | None = None, keep: tuple[str, ...] = ()) -> tuple[Path, bool]:
+    """Check that ``tool`` may write into ``out`` as asked, before anything is written; return ``(path, existed)``.
+
+    - ``out`` is a file: refused.
+    - the folder holds a run of another tool: refused, whatever the flags (``overwrite`` would destroy it).
+    - it holds a run of this tool: needs ``resume=true`` or ``overwrite=true`` (the folder is emptied, but for
+      the names in ``keep``).
+    - ``resume=true`` (tools with ``resume_file``) needs ``out/<resume_file>``: nothing to resume is refused.
+    Passing the guard removes temporary files that an interrupted atomic write left (:data:`STALE_TMP`).
+    Nothing is created: the tool creates the folder (:func:`prepare_out`) when it starts writing.
+    """
+    path = _out_path(out)
+    owner = run_tool(path)
+    prog = f"blockrl-{tool}"
+    if resume and overwrite:
+        raise ConfigError("resume=true overwrite=true: choose one (continue the run, or replace it)")
+    if owner not in (None, "?", tool):
+        raise OutputError(f"out={out} holds a blockrl-{owner} run; {prog} does not write into it: choose another out=")
+    if resume and resume_file is not None and not (path / resume_file).is_file():
+        what = "does not exist" if not path.exists() else f"has no {resume_file}"
+        raise OutputError(f"resume=true but out={out} {what}: nothing to resume (drop resume=true to start a run)")
+    if owner is not None and not resume and not overwrite:
+        state = "a finished" if (path / "metrics.json").is_file() else "a started"
+        flags = "resume=true to continue it or overwrite=true" if resume_file else "overwrite=true"
+        raise OutputError(f"out={out} holds {state} {prog} run; pass {flags} to replace it, or choose another out=")
+    existed = path.exists()
+    if owner is not None and overwrite:
+        empty_folder(path, keep=keep)
+    if existed:
+        remove_stale_tmp(path)
+    return path, existed
+
+
+def empty_folder(path: Path, keep: tuple[str, ...] = ()) -> None:
+    """Remove everything inside ``path`` but the names in ``keep`` (``overwrite=true``)."""
+    for p in path.iterdir():
+        if p.name in keep:
+            continue
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
+
+
+def remove_stale_tmp(path: Path) -> list[Path]:
+    """Delete the temporary files of interrupted atomic writes under ``path``; return them."""
+    found = [p for p in Path(path).rglob(".*.tmp") if p.is_file() and STALE_TMP.fullmatch(p.name)]
+    for p in found:
+        p.unlink(missing_ok=True)
+    return found
+
+
+def write_marker(path: Path, tool: str, argv: list[str] | None = None) -> Path:
+    """Record in ``path/.blockrl-run`` that ``tool`` started a run there (kept when a run resumes)."""
+    marker = path / MARKER
+    if not marker.exists():
+        info = {"tool": tool, "started": time.strftime("%Y-%m-%dT%H:%M:%S"), "argv": list(argv or sys.argv)}
+        atomic_write_json(marker, info)
+    return marker
+
+
+def _umask() -> int:
+    """The process umask, read without changing it where /proc allows."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write to a temporary file beside ``path`` and rename it over, so readers never see a partial file."""
+    """Write to a temporary file beside ``path`` and rename it over, so readers never see a partial file. The
+    file gets the permissions a plain ``open()`` would give (``0o666 & ~umask``; mkstemp alone gives 0600)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -29,6 +143,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -41,9 +156,7 @@ def atomic_write_json(path: str | os.PathLike, obj: Any) -> None:
 
 
 def _json_default(o: Any):
-    if isinstance(o, torch.Tensor):
-        return o.tolist()
-    if hasattr(o, "tolist"):
+    if hasattr(o, "tolist"):  # torch tensors, numpy arrays and scalars
         return o.tolist()
     if isinstance(o, Path):
         return str(o)
@@ -59,36 +172,45 @@ def write_metrics(out: str | os.PathLike, metrics: dict, name: str = "metrics.js
 
 def save_checkpoint(path: str | os.PathLike, state: dict) -> None:
     """Atomically save a checkpoint dict (tensors, plain Python containers, strings and numbers only)."""
-    import io
+    import torch
 
     buf = io.BytesIO()
     torch.save(state, buf)
     atomic_write_bytes(path, buf.getvalue())
 
 
-def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
-    """Load a checkpoint with ``weights_only=True``; a missing or corrupt file raises a clear error."""
+def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
+    """Load a checkpoint with ``weights_only=True``. A missing file raises :class:`MissingCheckpointError`; a file
+    that is not a checkpoint (random bytes, truncated, JSON, a tensor) raises :class:`CheckpointError`, one line
+    ``<path> is not a blockrl checkpoint (...)``."""
+    import torch
+
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"checkpoint {path} does not exist")
+        raise MissingCheckpointError(f"checkpoint {path} does not exist")
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as e:  # noqa: BLE001 - re-raised with the file named
-        raise ValueError(f"checkpoint {path} could not be loaded ({type(e).__name__}: {e})") from e
+    except Exception as e:  # noqa: BLE001 - any failure to unpickle means: not a checkpoint we wrote
+        reason = str(e).strip().splitlines()[0][:200] if str(e).strip() else ""
+        raise CheckpointError(f"{path} is not a blockrl checkpoint ({type(e).__name__}{': ' if reason else ''}"
+                              f"{reason})") from e
     if not isinstance(state, dict):
-        raise ValueError(f"checkpoint {path} holds a {type(state).__name__}, expected a dict")
+        raise CheckpointError(f"{path} is not a blockrl checkpoint (it holds a {type(state).__name__}, "
+                              f"not a dict)")
     return state
 
 
-def resolve_device(name) -> torch.device:
+def resolve_device(name):
     """``auto`` (CUDA when there is one, else CPU), ``cpu``, ``cuda`` or ``cuda:N``; asking for CUDA on a machine
-    without it is a clear error rather than a crash deep in a run."""
+    without it is a :class:`ConfigError` rather than a crash deep in a run."""
+    import torch
+
     name = str(name)
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(f"device={name!r} but CUDA is not available; use device=cpu or device=auto")
+        raise ConfigError(f"device={name}: CUDA is not available on this machine; use device=cpu or device=auto")
     try:
         return torch.device(name)
     except RuntimeError as e:
-        raise ValueError(f"device={name!r} is not a device; use auto, cpu or cuda") from e
+        raise ConfigError(f"device={name}: not a device; use auto, cpu, cuda or cuda:N") from e

@@ -1,0 +1,255 @@
+"""The one wrapper every ``blockrl-<tool>`` console entry point runs under::
+
+    from blockrl.utils.cli import hydra_main
+    main = hydra_main("train", "blockrl.cli.train:run")   # or a function: hydra_main("report", run)
+
+``main()`` composes ``blockrl/conf/<config_name>.yaml`` with Hydra from the command line, as ``@hydra.main`` does
+(``--help``, ``--cfg job``, ``--multirun`` and sweeps included), and before any work:
+
+- checks every value with :func:`blockrl.config.validate`;
+- checks the output folder with :func:`blockrl.utils.io.guard_out` (a run there needs ``resume=true`` or
+  ``overwrite=true``; stale temporary files are removed);
+- keeps library start-up chatter (absl, torchrl, matplotlib INFO lines) off the console: Hydra's console handler
+  shows warnings only, on stderr (``common.yaml``), the job's ``<tool>.log`` keeps everything, and torchrl's own
+  handler is set to warnings on stderr.
+
+A user error (:class:`blockrl.utils.errors.UserError`, Hydra's composition errors: a missing ``out=``, an unknown
+key, a bad group option) prints one line ``blockrl-<tool>: error: <message>`` on stderr and exits with code 2; with
+``HYDRA_FULL_ERROR=1`` or ``debug=true`` its traceback shows instead. Any other exception is a bug and keeps its
+traceback. A run that fails before writing anything leaves no folder behind. Giving ``fn`` as ``"module:function"``
+imports the tool's code only once the command line is accepted, so ``--help`` and bad input answer fast.
+"""
+from __future__ import annotations
+
+import contextlib
+import difflib
+import importlib
+import logging
+import os
+import re
+import shutil
+import sys
+from pathlib import Path
+from typing import Any, Callable
+
+from blockrl.utils.errors import UserError, is_user_error, one_line
+
+CONF = Path(__file__).resolve().parents[1] / "conf"
+# per tool: the file resume=true continues (None: no resume), and whether the wrapper guards ``out`` (generate
+# and quickstart resume by rerunning the same command and guard their folders themselves)
+RESUME_FILE = {"train": "checkpoint.pt", "pretrain": "checkpoint.pt"}
+SELF_GUARDED = ("generate", "quickstart")
+_HYDRA_FLAGS = ("help", "hydra_help", "cfg", "info", "shell_completion", "multirun", "experimental_rerun",
+                "config_path", "config_name", "config_dir")
+
+
+def hydra_main(config_name: str, fn: Callable[[Any], Any] | str, tool: str | None = None) -> Callable[..., Any]:
+    """A console-script ``main()`` running ``fn(cfg)`` on the validated config; see the module docstring.
+
+    ``main(cfg)`` with a composed config (tests, notebooks) validates it and calls ``fn`` directly, no Hydra.
+    """
+    tool = tool or config_name
+    prog = f"blockrl-{tool}"
+    preflight: dict[str, Any] = {}
+
+    def task(cfg):
+        with report_user_errors(prog, _debug(cfg.get("debug"))):
+            _quiet_libraries()
+            if preflight.get("out") is None:  # multirun, or flags the pre-flight leaves to Hydra
+                from blockrl.config import validate
+
+                validate(cfg, tool)
+                preflight.update(_guard(cfg, tool, keep=_hydra_files(cfg, tool)))
+            return _run_tool(_resolve(fn), cfg, tool, preflight.pop("out"), preflight.pop("existed"))
+
+    task.__module__ = f"blockrl.cli.{tool}"  # Hydra names the job (and its <tool>.log) after this module
+
+    def main(cfg=None):
+        if cfg is not None:
+            from blockrl.config import validate
+
+            validate(cfg, tool)
+            return _resolve(fn)(cfg)
+        os.environ.setdefault("RL_LOGGING_LEVEL", "WARNING")  # torchrl reads these when first imported
+        os.environ.setdefault("TORCHRL_CONSOLE_STREAM", "stderr")
+        with report_user_errors(prog, _debug("debug=true" in [a.lower() for a in sys.argv[1:]])):
+            preflight.update(_preflight(config_name, tool, sys.argv[1:]))
+        import hydra
+
+        hydra.main(config_path=str(CONF), config_name=config_name, version_base="1.3")(task)()
+
+    main.__doc__ = f"The {prog} console command."
+    return main
+
+
+def _debug(flag: Any) -> bool:
+    return bool(flag is True or os.environ.get("HYDRA_FULL_ERROR") == "1")
+
+
+@contextlib.contextmanager
+def report_user_errors(prog: str, debug: bool = False):
+    """Turn a user error inside the block into one stderr line and exit code 2 (unless ``debug``)."""
+    try:
+        yield
+    except SystemExit:
+        raise
+    except Exception as e:  # noqa: BLE001 - sorted into user errors (one line) and bugs (re-raised)
+        if debug or not is_user_error(e):
+            raise
+        print(f"{prog}: error: {one_line(str(e))}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def _resolve(fn: Callable[[Any], Any] | str) -> Callable[[Any], Any]:
+    if callable(fn):
+        return fn
+    module, _, name = fn.partition(":")
+    return getattr(importlib.import_module(module), name)
+
+
+# ----------------------------------------------------------------------------------- before Hydra runs the job
+def _preflight(config_name: str, tool: str, argv: list[str]) -> dict[str, Any]:
+    """Compose, validate and guard ``out`` before Hydra creates the run folder; ``{}`` when Hydra must handle the
+    flags itself (``--help``, ``--multirun``, ...; the job then does these checks)."""
+    from hydra._internal.utils import get_args_parser
+
+    args = get_args_parser().parse_args(argv)
+    if any(getattr(args, flag, None) for flag in _HYDRA_FLAGS):
+        return {}
+    cfg = compose_or_explain(config_name, list(args.overrides), prog=f"blockrl-{tool}")
+    from blockrl.config import validate
+
+    validate(cfg, tool)
+    return _guard(cfg, tool)
+
+
+def compose_or_explain(config_name: str, overrides: list[str], prog: str = "blockrl"):
+    """The composed config (with its ``hydra`` node); a composition error becomes a :class:`UserError` whose one
+    line names the override and what is allowed."""
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        with initialize_config_dir(config_dir=str(CONF), version_base="1.3", job_name=prog):
+            return compose(config_name=config_name, overrides=overrides, return_hydra_config=True)
+    except (HydraException, OmegaConfBaseException) as e:
+        if _debug(None):
+            raise
+        raise UserError(explain_hydra_error(e, config_name, overrides)) from e
+
+
+def explain_hydra_error(e: BaseException, config_name: str, overrides: list[str]) -> str:
+    """One line for a Hydra composition error: the override at fault and the allowed values or keys."""
+    from hydra.errors import MissingConfigException, OverrideParseException
+
+    if isinstance(e, MissingConfigException) and getattr(e, "missing_cfg_file", None):
+        group, _, option = str(e.missing_cfg_file).rpartition("/")
+        options = ", ".join(e.options or []) or "none"
+        return f"{group}={option}: no such option; allowed values are {options}"
+    if isinstance(e, OverrideParseException):
+        bad = _unparsable(overrides)
+        return f"{bad or ' '.join(overrides)}: not a valid override ({str(e).splitlines()[0]}); write key=value"
+    m = re.match(r"Could not override '([^']+)'", str(e))
+    if m:
+        key = m.group(1)
+        given = next((o for o in overrides if o.split("=", 1)[0].lstrip("~+") == key), key)
+        near = difflib.get_close_matches(key, _known_keys(config_name), n=1, cutoff=0.75)
+        hint = f" (did you mean {near[0]}?)" if near else ""
+        return f"{given}: unknown key: blockrl-{config_name} has no setting {key}{hint}"
+    return one_line(str(e)).split("; Config search path")[0]
+
+
+def _unparsable(overrides: list[str]) -> str | None:
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parser = OverridesParser.create()
+    for o in overrides:
+        try:
+            parser.parse_override(o)
+        except Exception:  # noqa: BLE001 - the first one that fails is the one to name
+            return o
+    return None
+
+
+def _known_keys(config_name: str) -> list[str]:
+    """Every dotted key of the default config (for "did you mean" hints)."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import DictConfig
+
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose(config_name=config_name)
+    keys: list[str] = []
+
+    def walk(node, prefix):
+        for k in node.keys():
+            child = node._get_node(k)
+            keys.append(prefix + str(k))
+            if isinstance(child, DictConfig):
+                walk(child, f"{prefix}{k}.")
+
+    walk(cfg, "")
+    return keys
+
+
+def _guard(cfg, tool: str, keep: tuple[str, ...] = ()) -> dict[str, Any]:
+    """Apply :func:`blockrl.utils.io.guard_out` to ``cfg.out`` with the tool's resume/overwrite settings."""
+    from blockrl.utils.io import _out_path, guard_out, remove_stale_tmp
+
+    out = cfg.get("out")
+    if tool in SELF_GUARDED:
+        path = _out_path(out)
+        if path.is_dir():
+            remove_stale_tmp(path)
+        return {"out": path, "existed": path.exists()}
+    resume, overwrite = bool(cfg.get("resume", False)), bool(cfg.get("overwrite", False))
+    path, existed = guard_out(out, tool, resume=resume, overwrite=overwrite, resume_file=RESUME_FILE.get(tool),
+                              keep=keep)
+    return {"out": path, "existed": existed}
+
+
+def _hydra_files(cfg, tool: str) -> tuple[str, ...]:
+    """The names Hydra wrote into ``out`` for this job (when ``out`` is the job's folder), else ``()``."""
+    from hydra.core.hydra_config import HydraConfig
+
+    try:
+        job_dir = Path(HydraConfig.get().runtime.output_dir).resolve()
+    except ValueError:
+        return ()
+    if job_dir != Path(str(cfg.get("out"))).expanduser().resolve():
+        return ()
+    return (".hydra", f"{tool}.log")
+
+
+# ----------------------------------------------------------------------------------- the job
+def _quiet_libraries() -> None:
+    """torchrl's INFO lines (its own coloured stdout handler) down to warnings, on stderr."""
+    if "torchrl" in sys.modules:
+        log = logging.getLogger("torchrl")
+        log.setLevel(max(log.level, logging.WARNING))
+        for h in log.handlers:
+            if isinstance(h, logging.StreamHandler) and h.stream is sys.stdout:
+                h.setStream(sys.stderr)
+
+
+STARTUP_FILES = (".hydra", "wandb")  # written at start-up, before the tool has produced anything
+
+
+def _run_tool(fn: Callable[[Any], Any], cfg, tool: str, path: Path, existed: bool) -> Any:
+    """Mark ``path`` as a run of ``tool`` and run ``fn``; if it fails having written nothing, undo the start."""
+    from blockrl.utils.io import MARKER, write_marker
+
+    path.mkdir(parents=True, exist_ok=True)
+    had_marker = (path / MARKER).exists()
+    if tool not in SELF_GUARDED:
+        write_marker(path, tool)
+    try:
+        return fn(cfg)
+    except BaseException:
+        startup = {*STARTUP_FILES, f"{tool}.log", MARKER}
+        if path.is_dir() and {p.name for p in path.iterdir()} <= startup:
+            if not existed:
+                shutil.rmtree(path, ignore_errors=True)
+            elif not had_marker:
+                (path / MARKER).unlink(missing_ok=True)
+        raise
