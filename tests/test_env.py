@@ -1,4 +1,4 @@
-"""FrankaPushEnv: the DESIGN.md keys, TorchRL spec checks, determinism, errors, state-only mode, reward/success."""
+"""FrankaPushEnv: its keys and specs, TorchRL spec checks, determinism, errors, state-only mode, reward/success."""
 import functools
 
 import numpy as np
@@ -9,7 +9,7 @@ from torchrl.envs.utils import check_env_specs
 
 import blockrl  # noqa: F401  (sets MUJOCO_GL, import order)
 from blockrl.envs import FrankaPushEnv
-from blockrl.envs.env import default_horizon, push_reward, push_success
+from blockrl.envs.task import SUCCESS_RADIUS, goal_distance, horizon_for, is_success, push_reward
 
 S = 24  # tiny images keep the tests fast
 
@@ -58,7 +58,7 @@ def test_keys_shapes_dtypes(env):
     np.testing.assert_array_equal(nxt["goal_pixels"], td["goal_pixels"])
     # the goal image differs from the start (objects elsewhere, robot parked)
     assert (td["goal_pixels"] != td["pixels"]).any()
-    assert env.horizon == 50 and default_horizon(1) == 30 and default_horizon(3) == 100
+    assert env.horizon == 50 and env.success_radius == SUCCESS_RADIUS == 0.04
 
 
 def test_check_env_specs_env_and_serial(env):
@@ -170,8 +170,8 @@ def test_reward_and_success_values():
     ag, dg = nxt["achieved_goal"], nxt["desired_goal"]
     expected = -(ag - dg).norm(dim=-1).mean()
     assert nxt["reward"].item() == pytest.approx(expected.item(), abs=1e-6)
-    torch.testing.assert_close(push_reward(ag, dg), nxt["reward"])
-    assert nxt["is_success"].item() == push_success(ag, dg).item()
+    torch.testing.assert_close(push_reward(ag, dg).reshape(1), nxt["reward"])
+    assert nxt["is_success"].item() == is_success(ag, dg).item()
     # put the objects on their goals: reward ~ 0 and success
     e.scene.set_object_poses(dg.numpy().astype(np.float64))
     nxt = e.step(td)["next"]
@@ -184,6 +184,63 @@ def test_reward_and_success_values():
     e.scene.set_object_poses(goal + np.array([[0.05, 0.0], [0.0, 0.0]]))
     assert not e.step(td)["next", "is_success"].item()
     e.close()
+
+
+def test_reward_and_success_are_the_float64_formulas_of_the_object_positions():
+    """The env scores MuJoCo's float64 positions exactly as its own inline numpy did before the task functions
+    moved to blockrl.envs.task: reward = float32(-mean ||xy - goal||), success = all(||xy - goal|| < R)."""
+    e = make(render=False, num_objects=3, seed=5)
+    td = e.reset()
+    td["action"] = torch.zeros(3)
+    goal = td["desired_goal"].numpy().astype(np.float64)
+    rng = np.random.default_rng(0)
+    seen_success = set()
+    for offsets in [rng.uniform(-0.05, 0.05, size=(3, 2)) for _ in range(12)] + [np.full((3, 2), 0.02)]:
+        e.scene.set_object_poses(goal + offsets)
+        nxt = e.step(td)["next"]
+        pos = e.scene.object_positions()  # float64, where the step left them
+        dist = np.sqrt(((pos[:, :2] - e._goal_xy) ** 2).sum(-1))
+        assert nxt["reward"].dtype == torch.float32
+        assert nxt["reward"].item() == np.float32(-dist.mean())
+        assert nxt["is_success"].item() == bool((dist < 0.04).all())
+        seen_success.add(nxt["is_success"].item())
+    assert seen_success == {True, False}
+    e.close()
+
+
+def test_task_functions_match_numpy_for_torch_and_numpy_inputs():
+    g = torch.Generator().manual_seed(0)
+    ach, des = torch.rand(64, 3, 2, generator=g) * 0.1, torch.rand(64, 3, 2, generator=g) * 0.1
+    a64, d64 = ach.double().numpy(), des.double().numpy()
+    ref = np.linalg.norm(a64 - d64, axis=-1)
+    # numpy in, numpy out (float64, bit for bit); torch in, torch out (the input's dtype)
+    np.testing.assert_array_equal(goal_distance(a64, d64), ref)
+    np.testing.assert_array_equal(push_reward(a64, d64), -ref.mean(-1))
+    np.testing.assert_array_equal(is_success(a64, d64, 0.05), (ref < 0.05).all(-1))
+    d32 = goal_distance(ach, des)
+    assert d32.dtype == torch.float32 and d32.shape == (64, 3)
+    torch.testing.assert_close(d32, torch.from_numpy(ref).float())
+    assert torch.equal(d32, torch.linalg.vector_norm(des - ach, dim=-1))  # the replay's formula before
+    assert torch.equal(d32, (ach - des).norm(dim=-1))  # the env module's torch formula before
+    assert torch.equal(push_reward(ach, des), -d32.mean(-1))
+    assert torch.equal(is_success(ach, des, 0.05), (d32 < 0.05).all(-1))
+    # a trailing z is ignored; the radius is strict
+    z = torch.cat([ach, torch.ones(64, 3, 1)], -1)
+    assert torch.equal(goal_distance(z, des), d32)
+    assert not is_success(torch.zeros(1, 2), torch.tensor([[0.04, 0.0]]), 0.04).item()
+
+
+def test_horizon_is_ecrls_table_and_50_steps_per_object_beyond_three():
+    assert [horizon_for(k) for k in (1, 2, 3, 4, 5)] == [30, 50, 100, 150, 200]
+    assert horizon_for(2, 7) == 7
+    for kw, expected in (({"num_objects": 1}, 30), ({"num_objects": 4}, 150), ({"num_objects": 4, "horizon": 12}, 12)):
+        e = make(render=False, **kw)
+        assert e.horizon == expected
+        e.close()
+    with pytest.raises(ValueError, match="horizon must be >= 1"):
+        horizon_for(2, 0)
+    with pytest.raises(ValueError, match="num_objects must be >= 1"):
+        horizon_for(0)
 
 
 def test_success_terminates_when_asked():
@@ -336,12 +393,12 @@ def test_scripted_pusher_solves_the_task_within_the_horizon(num_objects, expecte
     from blockrl.envs.scripted import ScriptedPusher
 
     env = TransformedEnv(make(render=False, num_objects=num_objects, seed=3),
-                         StepCounter(default_horizon(num_objects)))
+                         StepCounter(horizon_for(num_objects)))
     n, wins = 12, 0
     for _ in range(n):
         td = env.rollout(1000, ScriptedPusher())
         wins += int(td["next", "is_success"][-1].item())
-        assert td.shape[0] <= default_horizon(num_objects)
+        assert td.shape[0] <= horizon_for(num_objects)
     assert wins / n >= expected
     env.close()
 

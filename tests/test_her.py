@@ -5,7 +5,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from blockrl.replay.her import EpisodeAssembler, HERReplayBuffer, goal_reward, goal_success
+from blockrl.envs.task import is_success, push_reward
+from blockrl.replay.her import EpisodeAssembler, HERReplayBuffer
 
 K, N, D = 2, 4, 5
 
@@ -40,8 +41,8 @@ class FakeCollector:
                 "achieved_goal": self.pos.clone(), "desired_goal": self.goal.clone(),
                 "action": torch.rand(self.n, 3, generator=self.g) * 2 - 1,
                 "next": {"slots": self._slots(self.t + 1), "achieved_goal": new.clone(),
-                         "reward": goal_reward(new, self.goal),
-                         "is_success": goal_success(new, self.goal, 0.04),
+                         "reward": push_reward(new, self.goal)[:, None],
+                         "is_success": is_success(new, self.goal, 0.04)[:, None],
                          "done": done[:, None], "terminated": torch.zeros(self.n, 1, dtype=torch.bool),
                          "truncated": done[:, None]},
             }, [self.n])
@@ -208,8 +209,8 @@ def test_reward_objects_averages_the_first_objects_only_and_success_counts_all()
     s = first.sample(256)
     ag, dg = s["next", "achieved_goal"], s["desired_goal"]
     torch.testing.assert_close(s["next", "reward"], -(dg[:, :1] - ag[:, :1]).norm(dim=-1))  # object 1's distance
-    assert not torch.allclose(s["next", "reward"], goal_reward(ag, dg))
-    assert torch.equal(s["next", "is_success"], goal_success(ag, dg, 0.04))
+    assert not torch.allclose(s["next", "reward"], push_reward(ag, dg)[:, None])
+    assert torch.equal(s["next", "is_success"], is_success(ag, dg, 0.04)[:, None])
     with pytest.raises(ValueError, match="reward_objects must be >= 1"):
         HERReplayBuffer(20 * T, T, reward_objects=0)
     many = HERReplayBuffer(20 * T, T, reward_objects=K + 1)
@@ -293,7 +294,7 @@ def test_independent_relabelling_takes_each_objects_goal_from_its_own_future_ste
     assert (steps[:, 0] != steps[:, 1]).float().mean() > 0.3  # the objects' steps are drawn apart
     assert torch.equal(s["goal_step"], steps.max(-1).values)
     assert torch.equal(s["goal_slots"][:, :K, :2], s["desired_goal"])  # goal slots follow the new positions
-    expected = goal_reward(s["next", "achieved_goal"], s["desired_goal"])
+    expected = push_reward(s["next", "achieved_goal"], s["desired_goal"])[:, None]
     assert torch.allclose(s["next", "reward"], expected)
 
 
@@ -340,7 +341,7 @@ def test_relabel_objects_gives_hindsight_goals_to_the_first_objects_only():
     assert torch.equal(s["desired_goal"][:, 0], future[:, 0])  # object 1's comes from its future step
     assert (s["object_goal_step"][:, 1] == s["step"]).all() and s["her"].all()
     assert torch.equal(s["goal_slots"][:, :K, :2], s["desired_goal"])
-    assert torch.allclose(s["next", "reward"], goal_reward(s["next", "achieved_goal"], s["desired_goal"]))
+    assert torch.allclose(s["next", "reward"], push_reward(s["next", "achieved_goal"], s["desired_goal"])[:, None])
     with pytest.raises(ValueError, match="relabel_objects must be >= 1"):
         HERReplayBuffer(100, 5, goal_source="encoder", goal_fn=_goal_slots_from_positions, relabel_objects=0)
     with pytest.raises(ValueError, match="relabel_objects needs goal_source='encoder'"):
@@ -350,3 +351,123 @@ def test_relabel_objects_gives_hindsight_goals_to_the_first_objects_only():
     many.extend(FakeCollector(3, T, 8).batch())
     with pytest.raises(ValueError, match=f"relabel_objects={K + 1} but the stored episodes have {K} objects"):
         many.sample(8)
+
+
+def _digest(*tensors):
+    import hashlib
+
+    h = hashlib.sha256()
+    for t in tensors:
+        h.update(t.contiguous().numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+# Recorded from blockrl/replay/her.py before the task functions moved to blockrl.envs.task and before sampling
+# read the storage through public TorchRL API: per batch, a digest of the drawn indices (episode, step, each
+# object's goal step, her) and one of the goals they gathered (desired_goal, goal_slots).
+RECORDED_SAMPLES = {
+    "joint": ["b38cc7f7ab2331f2", "f980e4eaafe541ce", "eb49ff5db82c4213", "5ba8d57cff7f4c16",
+              "0a0ef3bdbb6bcbc8", "c17299517411e538"],
+    "independent": ["85cd452d1c0354d9", "4eb84a09af151084", "3134fe387849f870", "f7e3838f8f1e21e8",
+                    "665507fc4755f359", "9ddd88944adb702d"],
+}
+
+
+@pytest.mark.parametrize("mode", sorted(RECORDED_SAMPLES))
+def test_seeded_sampling_reproduces_the_recorded_batches(mode):
+    kw = (dict(her_ratio=0.5, moved_fraction=0.25, moved_threshold=0.2) if mode == "joint" else
+          dict(her_ratio=0.5, goal_source="encoder", goal_fn=_goal_slots_from_positions, her_objects="independent"))
+    T = 6
+    buf = HERReplayBuffer(12 * T, T, seed=7, **kw)
+    col = FakeCollector(3, T, 8, seed=5)
+    for _ in range(6):  # 29 episodes into 12 rows: the storage has wrapped around
+        buf.extend(col.batch())
+    assert buf.num_episodes == 29
+    if mode == "joint":  # half the stored episodes moved an object: moved_fraction's draw has something to pick
+        assert int(buf.moved.sum()) == 6
+    got = []
+    for _ in range(3):
+        s = buf.sample(64)
+        got += [_digest(s["episode"], s["step"], s["object_goal_step"], s["her"].to(torch.uint8)),
+                _digest(s["desired_goal"], s["goal_slots"])]
+    assert got == RECORDED_SAMPLES[mode]
+
+
+def _tensors(tree):
+    if isinstance(tree, torch.Tensor):
+        return [tree]
+    return [t for v in tree.values() for t in _tensors(v)]
+
+
+def _saved_bytes(state) -> int:
+    import io
+
+    f = io.BytesIO()
+    torch.save(state, f)
+    return len(f.getvalue())
+
+
+def test_state_dict_holds_the_filled_episodes_only():
+    T, capacity = 5, 40
+    buf = HERReplayBuffer(capacity * T, T, her_ratio=0.5, seed=0)
+    sizes = {}
+    for i in range(capacity):
+        buf.add_episode(_episode(T, 0.01 * (i % 5)))
+        if buf.num_episodes == capacity // 2:
+            state = buf.state_dict()
+            sizes["half"] = _saved_bytes(state)
+            data = _tensors(state["data"])
+            # every stored tensor is a compact [n, T, ...] copy: its storage holds those n episodes, no more
+            assert data and all(t.shape[:2] == (capacity // 2, T) for t in data)
+            assert all(t.untyped_storage().nbytes() == t.numel() * t.element_size() for t in data)
+            assert state["lengths"].shape == (capacity // 2,) and state["max_episodes"] == capacity
+            half_data = sum(t.numel() * t.element_size() for t in data)
+    sizes["full"] = _saved_bytes(buf.state_dict())
+    # the full buffer's file is larger by the second half's episodes (a file of the whole storage would not be)
+    assert sizes["full"] - sizes["half"] >= half_data > 0, sizes
+
+
+def test_half_full_state_dict_round_trip_resumes_exactly():
+    T, capacity = 5, 40
+    buf = HERReplayBuffer(capacity * T, T, her_ratio=0.5, moved_fraction=0.25, seed=4)
+    col = FakeCollector(3, T, 7, seed=4)
+    for _ in range(3):
+        buf.extend(col.batch())
+    assert 0 < buf.num_episodes < capacity // 2 and buf.assembler.state_dict()  # some tails are pending
+    state = buf.state_dict()
+    other = HERReplayBuffer(capacity * T, T, her_ratio=0.5, moved_fraction=0.25, seed=99)
+    other.load_state_dict(state)
+    assert torch.equal(other.lengths, buf.lengths) and torch.equal(other.moved, buf.moved)
+    assert (other.cursor, other.num_episodes, len(other)) == (buf.cursor, buf.num_episodes, len(buf))
+    for _ in range(3):  # the same batches, and the same after more collection (pending tails continue)
+        assert (buf.sample(32) == other.sample(32)).all()
+        batch = col.batch()
+        assert buf.extend(batch.clone()) == other.extend(batch.clone())
+    again = other.state_dict()
+    assert torch.equal(again["lengths"], buf.state_dict()["lengths"])
+
+
+def test_replay_files_with_every_rows_length_still_load():
+    """Replay files written before they held the filled part only: ``lengths`` has one entry per storage row."""
+    T, capacity = 5, 20
+    buf = HERReplayBuffer(capacity * T, T, her_ratio=0.5, seed=2)
+    buf.extend(FakeCollector(2, T, 12, seed=2).batch())
+    state = buf.state_dict()
+    old = dict(state, lengths=torch.cat([state["lengths"], torch.zeros(capacity - len(state["lengths"]),
+                                                                       dtype=torch.long)]))
+    old.pop("max_episodes")
+    other = HERReplayBuffer(capacity * T, T, her_ratio=0.5, seed=0)
+    other.load_state_dict(old)
+    assert (buf.sample(32) == other.sample(32)).all()
+    smaller = HERReplayBuffer((capacity - 1) * T, T)
+    with pytest.raises(ValueError, match=f"checkpointed replay holds {capacity} episodes, this buffer {capacity - 1}"):
+        smaller.load_state_dict(state)
+
+
+def test_storage_slice_is_a_view_of_the_stored_episodes():
+    """Sampling gathers from ``storage[:]`` (public TorchRL API); it must stay a view, not a copy of the buffer."""
+    buf, _ = _filled(batches=2)
+    view = buf.storage[:]
+    assert view.shape[0] == buf.stored_episodes
+    view.get("action")[0, 0] = 5.0
+    assert torch.equal(buf.storage[0].get("action")[0], torch.full((3,), 5.0))

@@ -18,14 +18,18 @@ API (world frame z up, metres; table top z = 0, centre at the origin; robot base
   ``ik(target)``, ``clamp(target)``.
 - ``FrankaPushEnv(num_objects=2, cameras=("front","left","right") | "random:N", image_size=64, split="train",
   seed=0, render=True, segmentation=True, action_scale=0.125, control_hz=3, success_radius=0.04, horizon=None, ...)``:
-  unbatched TorchRL ``EnvBase``. Keys (DESIGN.md > Environment): ``pixels``/``goal_pixels [V,H,W,3] uint8``,
+  unbatched TorchRL ``EnvBase``. Keys: ``pixels``/``goal_pixels [V,H,W,3] uint8``,
   ``cam_extrinsics [V,4,4]``, ``cam_intrinsics [V,3,3]``, ``segmentation [V,H,W] uint8``, ``achieved_goal``/
   ``desired_goal [K,2]``, ``object_pos [K,3]``, ``object_factors [K,3] int64``, ``ee_pos [3]``, ``is_success [1]``,
   ``off_table [1]``, ``reward [1]``, ``done``/``terminated``/``truncated [1]``; ``action [3]`` in [-1, 1].
   ``render=False`` drops the four image/camera keys and never creates a GL context. ``env.horizon`` is the episode
-  length for ``StepCounter`` (30/50/100/150 for 1-4 objects); ``env.render_goal()`` renders the goal scene with its
-  segmentation; ``env.scene`` / ``env.controller`` are the objects above. ``blockrl.envs.env.push_reward`` /
-  ``push_success`` recompute Eq. 11/12 from positions (HER).
+  length for ``StepCounter`` (30/50/100/150 for 1-4 objects) and ``env.success_radius`` the R of ``is_success``:
+  the one source of both settings for training and evaluation; ``env.render_goal()`` renders the goal scene with its
+  segmentation; ``env.scene`` / ``env.controller`` are the objects above.
+- ``task``: the task's one definition, for the env, HER, the diagnostics and the metrics (torch or numpy):
+  ``goal_distance(achieved [...,K,2], desired [...,K,2]) -> [...,K]``, ``push_reward -> [...]`` (Eq. 11),
+  ``is_success(..., radius) -> [...]`` (Eq. 12), ``moved_objects``, ``horizon_for(num_objects, horizon=None)``
+  (ECRL's 30/50/100 for 1/2/3 objects, 50 more per object beyond), ``SUCCESS_RADIUS`` (0.04 m).
 """
 from blockrl.envs.attributes import AttributeSampler, ObjectSpec
 from blockrl.envs.cameras import CameraPose, HemisphereSampler, fixed_camera

@@ -1,15 +1,17 @@
-"""``FrankaPushEnv``: the goal-conditioned multi-object push task as a TorchRL ``EnvBase`` (DESIGN.md > Environment).
+"""``FrankaPushEnv``: the goal-conditioned multi-object push task as a TorchRL ``EnvBase``.
 
-Episode (ECRL's set-up, numbers in shared/NOTES.md): K objects are drawn from the attribute split and placed
-upright in the spawn region with a minimum spacing; goal positions are drawn the same way; ``goal_pixels`` are
-rendered with the objects at the goal and the robot parked out of the way; then the start state is set. Each step
-moves the pusher tip by ``action * action_scale`` metres (z clamped 2-3.5 cm above the table) through the IK +
-joint-servo controller over one 1/3 s control period.
+Episode (ECRL's set-up: spawn x in +-0.15 m, y in +-0.2 m, 0.0495 m spacing, 0.125 m per unit action, 3 Hz): K
+objects are drawn from the attribute split and placed upright in the spawn region with a minimum spacing; goal
+positions are drawn the same way; ``goal_pixels`` are rendered with the objects at the goal and the robot parked out
+of the way; then the start state is set. Each step moves the pusher tip by ``action * action_scale`` metres (z
+clamped 2-3.5 cm above the table) through the IK + joint-servo controller over one 1/3 s control period.
 
-Reward (paper Eq. 11): ``-mean_i ||g_i^d - g_i^a||_2`` over object xy positions. ``is_success``: every object
-within ``success_radius`` (xy). An object leaving the table ends the episode as ``truncated`` with ``off_table``
-set. The time limit is the trainer's (``StepCounter(env.horizon)``); ``horizon`` defaults to ECRL's 30/50/100 steps
-for 1/2/3 objects (150 for 4).
+Reward, success and episode length are :mod:`blockrl.envs.task`'s (paper Eq. 11/12, ECRL's horizons): reward
+``-mean_i ||g_i^d - g_i^a||_2`` over object xy positions, ``is_success`` every object within ``success_radius``
+(xy). The env owns both settings: ``env.success_radius`` and ``env.horizon`` (``horizon_for(num_objects)`` unless
+given: 30/50/100 steps for 1/2/3 objects, 150 for 4) are what training and evaluation read. An object leaving
+the table ends the episode as ``truncated`` with ``off_table`` set. The time limit itself is the trainer's
+(``StepCounter(env.horizon)``).
 
 ``render=False`` gives the same state keys without ``pixels``, ``goal_pixels``, ``segmentation`` and the camera
 matrices, and never creates a GL context (for state-based RL).
@@ -31,25 +33,11 @@ from blockrl.envs.attributes import (
 from blockrl.envs.cameras import FIXED_CAMERA_SPECS, CameraPose, HemisphereSampler, fixed_camera
 from blockrl.envs.controller import EEController
 from blockrl.envs.scene import TABLE_HALF, TabletopScene
+from blockrl.envs.task import SUCCESS_RADIUS, horizon_for, is_success, push_reward
 
-DEFAULT_HORIZON = {1: 30, 2: 50, 3: 100, 4: 150}
 CAMERA_CHOICES = tuple(FIXED_CAMERA_SPECS) + ("random:N",)
 MOVING_ORDERS = ("random", "first")
-
-
-def default_horizon(num_objects: int) -> int:
-    """ECRL's episode length for K objects (30/50/100 for 1/2/3; 50 per extra object beyond)."""
-    return DEFAULT_HORIZON.get(num_objects, 100 + 50 * (num_objects - 3))
-
-
-def push_reward(achieved_goal: torch.Tensor, desired_goal: torch.Tensor) -> torch.Tensor:
-    """Eq. 11 for ``[..., K, 2]`` positions: ``[..., 1]`` minus the mean object-goal xy distance."""
-    return -(achieved_goal - desired_goal).norm(dim=-1).mean(dim=-1, keepdim=True)
-
-
-def push_success(achieved_goal: torch.Tensor, desired_goal: torch.Tensor, radius: float = 0.04) -> torch.Tensor:
-    """``[..., 1]`` bool: every object within ``radius`` of its goal (Eq. 12)."""
-    return ((achieved_goal - desired_goal).norm(dim=-1) < radius).all(dim=-1, keepdim=True)
+MAX_OBJECTS = 4
 
 
 def parse_cameras(cameras) -> tuple[tuple[str, ...], int]:
@@ -92,8 +80,10 @@ class FrankaPushEnv(EnvBase):
         z_range, x_range, y_range: the pusher tip's workspace.
         spawn_x, spawn_y, min_spacing: object and goal spawn region and minimum centre spacing (ECRL's values);
             the spacing grows to keep bounding circles apart for large objects.
-        success_radius: R for ``is_success``.
-        horizon: episode length the trainer should use (default from ``num_objects``); not enforced here.
+        success_radius: R (metres, xy) of ``is_success`` (ECRL: 0.04); ``env.success_radius``.
+        horizon: episode length the trainer and evaluation use, ``env.horizon`` (None:
+            :func:`~blockrl.envs.task.horizon_for` ``(num_objects)``, ECRL's 30/50/100 for 1/2/3 objects, 150 for
+            4); the env itself does not end episodes there.
         terminate_on_success: end the episode (``terminated``) once successful.
         ee_start: pusher tip position at the start of every episode; at the bottom of ``z_range`` (2 cm) by
             default, below a small object's top, so that the first sideways moves already touch objects.
@@ -128,7 +118,7 @@ class FrankaPushEnv(EnvBase):
         spawn_x: Sequence[float] = (-0.15, 0.15),
         spawn_y: Sequence[float] = (-0.2, 0.2),
         min_spacing: float = 0.0495,
-        success_radius: float = 0.04,
+        success_radius: float = SUCCESS_RADIUS,
         horizon: int | None = None,
         terminate_on_success: bool = False,
         ee_start: Sequence[float] = (-0.21, 0.0, 0.02),
@@ -139,8 +129,8 @@ class FrankaPushEnv(EnvBase):
         device: str | torch.device = "cpu",
     ) -> None:
         super().__init__(device=device, batch_size=torch.Size([]))
-        if not 1 <= int(num_objects) <= 4:
-            raise ValueError(f"num_objects must be in 1..4, got {num_objects}")
+        if not 1 <= int(num_objects) <= MAX_OBJECTS:
+            raise ValueError(f"num_objects must be in 1..{MAX_OBJECTS}, got {num_objects}")
         if int(image_size) < 8:
             raise ValueError(f"image_size must be >= 8, got {image_size}")
         if action_scale <= 0 or control_hz <= 0 or success_radius <= 0:
@@ -165,7 +155,7 @@ class FrankaPushEnv(EnvBase):
         self.action_scale = float(action_scale)
         self.success_radius = float(success_radius)
         self.terminate_on_success = bool(terminate_on_success)
-        self.horizon = int(horizon) if horizon is not None else default_horizon(self.num_objects)
+        self.horizon = horizon_for(self.num_objects, horizon)
         self.spawn_low = np.array([spawn_x[0], spawn_y[0]], dtype=np.float64)
         self.spawn_high = np.array([spawn_x[1], spawn_y[1]], dtype=np.float64)
         self.min_spacing = float(min_spacing)
@@ -245,7 +235,6 @@ class FrankaPushEnv(EnvBase):
     def _observe(self) -> dict:
         pos = self.scene.object_positions()
         ag = pos[:, :2]
-        dist = np.linalg.norm(ag - self._goal_xy, axis=-1)
         off = bool(((np.abs(pos[:, 0]) > TABLE_HALF[0]) | (np.abs(pos[:, 1]) > TABLE_HALF[1])
                     | (pos[:, 2] < -0.02)).any()) or not np.isfinite(pos).all()
         out = dict(
@@ -254,9 +243,9 @@ class FrankaPushEnv(EnvBase):
             object_pos=torch.as_tensor(pos, dtype=torch.float32),
             object_factors=self._factors.clone(),
             ee_pos=torch.as_tensor(self.scene.ee_pos(), dtype=torch.float32),
-            is_success=torch.tensor([bool((dist < self.success_radius).all())]),
+            is_success=torch.tensor([bool(is_success(ag, self._goal_xy, self.success_radius))]),
             off_table=torch.tensor([off]),
-            reward=torch.tensor([-float(dist.mean())], dtype=torch.float32),
+            reward=torch.tensor([float(push_reward(ag, self._goal_xy))], dtype=torch.float32),
         )
         if self.render_pixels:
             rgb, seg = self.scene.render(self.cameras, segmentation=self.with_segmentation)

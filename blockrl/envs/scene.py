@@ -136,7 +136,7 @@ class TabletopScene:
         root.option.cone = "elliptic"
         root.option.noslip_iterations = 0
         root.visual.quality.shadowsize = 0
-        # coarse tessellation: triangle count dominates software rendering time (shared/NOTES.md); the floor plane
+        # coarse tessellation: triangle count, not resolution, dominates software rendering time; the floor plane
         # is drawn as one quad (its third size is the render grid spacing)
         root.visual.quality.numslices = 8
         root.visual.quality.numstacks = 3

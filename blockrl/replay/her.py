@@ -1,9 +1,10 @@
 """Hindsight experience replay (``future`` strategy) over latent-only episode storage.
 
 Why not ``torchrl.data.HERReplayBuffer``: in TorchRL 0.14.1 it raises once its storage wraps around, its
-default ``future`` goals come one step early, and it finds episode boundaries from done flags only, so a
-flattened ``[n_envs, T]`` batch of unfinished episodes leaks goals across envs (shared/NOTES.md). This buffer
-is built on a TorchRL ``LazyTensorStorage`` whose items are whole episodes ``[T]``:
+default ``future`` goals come one step early (its default ``achieved_goal_key`` is the state before the step),
+and it finds episode boundaries from done flags only, so a flattened ``[n_envs, T]`` batch of unfinished
+episodes leaks goals across envs. This buffer is built on a TorchRL ``LazyTensorStorage`` (public API only:
+``set``, indexing, ``len``) whose items are whole episodes ``[T]``:
 
 - :class:`EpisodeAssembler` cuts collector batches ``[n_envs, steps]`` into episodes per env (using
   ``("next", "done")``), so an episode never mixes envs, and partial episodes wait for their end.
@@ -11,7 +12,10 @@ is built on a TorchRL ``LazyTensorStorage`` whose items are whole episodes ``[T]
   uniformly, and relabels a ``her_ratio`` fraction with a goal achieved at a uniformly drawn step ``t' >= t`` of
   the same episode: the new desired goal is ``("next", "achieved_goal")[t']`` (the positions reached after
   step ``t'``, so a relabelled transition at ``t' = t`` is a success) and the reward and success are recomputed
-  from the stored ground-truth positions (paper Eq. 11).
+  from the stored ground-truth positions by :mod:`blockrl.envs.task` (paper Eq. 11/12), as the env computes them.
+
+Checkpoints (:meth:`HERReplayBuffer.state_dict`) hold the filled episodes only, copied out of the preallocated
+storage, so a replay file grows with what was collected, not with ``capacity``.
 
 Latent goals. The policy reads ``goal_slots``, so relabelling must also change them. ``goal_source="future_slots"``
 (the default, and what ECRL does for image latents) uses the encoding of the achieved state itself,
@@ -28,6 +32,8 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import LazyTensorStorage
 
+from blockrl.envs.task import SUCCESS_RADIUS, is_success, moved_objects, push_reward
+
 GOAL_SOURCES = ("future_slots", "encoder")
 HER_OBJECTS = ("joint", "independent")
 
@@ -37,28 +43,6 @@ DEFAULT_KEYS: tuple = (
     ("next", "slots"), ("next", "achieved_goal"), ("next", "reward"), ("next", "is_success"),
     ("next", "done"), ("next", "terminated"), ("next", "truncated"),
 )
-
-
-def goal_distances(achieved: torch.Tensor, desired: torch.Tensor) -> torch.Tensor:
-    """Per-object xy distance ``[..., K]`` between ``[..., K, 2]`` positions."""
-    return torch.linalg.vector_norm(desired[..., :2] - achieved[..., :2], dim=-1)
-
-
-def goal_reward(achieved: torch.Tensor, desired: torch.Tensor) -> torch.Tensor:
-    """Paper Eq. 11: minus the mean object-to-goal xy distance, shape ``[..., 1]``."""
-    return -goal_distances(achieved, desired).mean(-1, keepdim=True)
-
-
-def moved_objects(achieved: torch.Tensor, next_achieved: torch.Tensor, threshold: float) -> torch.Tensor:
-    """Whether some object of each episode ``[..., L, K, 2]`` (positions before and after every step) moved more
-    than ``threshold`` metres (xy) from where it started; shape ``[...]``."""
-    shift = goal_distances(next_achieved, achieved[..., :1, :, :])  # [..., L, K]
-    return shift.flatten(-2).max(-1).values > threshold
-
-
-def goal_success(achieved: torch.Tensor, desired: torch.Tensor, radius: float) -> torch.Tensor:
-    """Every object within ``radius`` of its goal, shape ``[..., 1]`` bool (paper Eq. 12)."""
-    return (goal_distances(achieved, desired) < radius).all(-1, keepdim=True)
 
 
 class EpisodeAssembler:
@@ -74,6 +58,13 @@ class EpisodeAssembler:
 
     def reset(self) -> None:
         self._pending.clear()
+
+    def state_dict(self) -> dict:
+        """The unfinished episode tail of each env, ``{str(env): tail.to_dict()}``."""
+        return {str(k): torch.cat(v, 0).to_dict() for k, v in self._pending.items()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self._pending = {int(k): [TensorDict.from_dict(v, batch_dims=1)] for k, v in state.items()}
 
     def __call__(self, batch: TensorDictBase) -> list[TensorDictBase]:
         if batch.ndim == 1:
@@ -132,7 +123,8 @@ class HERReplayBuffer:
         seed: seeds the sampling generator (saved and restored with :meth:`state_dict`).
     """
 
-    def __init__(self, capacity: int, max_episode_steps: int, her_ratio: float = 0.3, success_radius: float = 0.04,
+    def __init__(self, capacity: int, max_episode_steps: int, her_ratio: float = 0.3,
+                 success_radius: float = SUCCESS_RADIUS,
                  goal_source: str = "future_slots", goal_fn: Callable[[TensorDictBase], torch.Tensor] | None = None,
                  keys: Sequence = DEFAULT_KEYS, seed: int = 0, device: str | torch.device = "cpu",
                  reward_scale: float = 1.0, moved_fraction: float = 0.0, moved_threshold: float = 0.02,
@@ -212,8 +204,9 @@ class HERReplayBuffer:
 
     # ---------------------------------------------------------------- sampling
     def _stored(self, keys) -> TensorDictBase:
-        """The stored episodes' ``keys`` alone (a view; indexing it gathers only those entries)."""
-        return self.storage._storage.select(*keys)
+        """The stored episodes' ``keys`` alone: ``storage[:]`` is a view of the filled rows, so indexing the
+        selection gathers only those entries."""
+        return self.storage[:].select(*keys)
 
     def _sample_episodes(self, batch_size: int, g: torch.Generator) -> torch.Tensor:
         """Storage rows of ``batch_size`` transitions, uniform over transitions, except that ``moved_fraction`` of
@@ -282,11 +275,11 @@ class HERReplayBuffer:
         n = self.reward_objects or k
         if n > k:
             raise ValueError(f"reward_objects={n} but the stored episodes have {k} objects")
-        reward = goal_reward(achieved[..., :n, :], desired[..., :n, :]) * self.reward_scale
+        reward = push_reward(achieved[..., :n, :], desired[..., :n, :]) * self.reward_scale
         sample.set(("next", "reward"), reward.to(sample.get(("next", "reward")).dtype).reshape(
             sample.get(("next", "reward")).shape))
         succ = sample.get(("next", "is_success"))
-        sample.set(("next", "is_success"), goal_success(achieved, desired, self.success_radius).reshape(succ.shape)
+        sample.set(("next", "is_success"), is_success(achieved, desired, self.success_radius).reshape(succ.shape)
                    .to(succ.dtype))
         sample.set(("next", "desired_goal"), desired.clone())
         sample.set(("next", "goal_slots"), sample.get("goal_slots").clone())
@@ -299,27 +292,35 @@ class HERReplayBuffer:
 
     # ---------------------------------------------------------------- checkpoints
     def state_dict(self) -> dict:
-        """Everything needed to resume exactly: stored episodes, cursor, pending partial episodes, RNG."""
-        n = min(self.num_episodes, self.max_episodes)
-        data = self.storage[:n].to_dict() if n else {}
-        pending = {str(k): torch.cat(v, 0).to_dict() for k, v in self.assembler._pending.items()}
-        return {"data": data, "lengths": self.lengths.clone(), "cursor": self.cursor,
-                "num_episodes": self.num_episodes, "generator": self.generator.get_state(), "pending": pending}
+        """Everything needed to resume exactly: the filled episodes (copies, so that saving does not write the
+        whole preallocated storage), their lengths, cursor, pending partial episodes, RNG."""
+        n = self.stored_episodes
+        data = self.storage[:n].clone().to_dict() if n else {}
+        return {"data": data, "lengths": self.lengths[:n].clone(), "max_episodes": self.max_episodes,
+                "cursor": self.cursor, "num_episodes": self.num_episodes, "generator": self.generator.get_state(),
+                "pending": self.assembler.state_dict()}
 
     def load_state_dict(self, state: dict) -> None:
         n = min(int(state["num_episodes"]), self.max_episodes)
-        if len(state["lengths"]) != self.max_episodes:
-            raise ValueError(f"checkpointed replay holds {len(state['lengths'])} episodes, this buffer "
+        # replay files written before they held the filled part only carry every row's length
+        saved = int(state.get("max_episodes", len(state["lengths"])))
+        if saved != self.max_episodes:
+            raise ValueError(f"checkpointed replay holds {saved} episodes, this buffer "
                              f"{self.max_episodes}: resume with the same rl.buffer_size and horizon")
         if n:
             data = TensorDict.from_dict(state["data"], batch_dims=2)
             self.storage.set(torch.arange(n), data)
-        self.lengths = state["lengths"].clone()
+        self.lengths.zero_()
+        self.lengths[:n] = state["lengths"][:n]
         self.moved.zero_()
         if n:  # derived from the stored positions, so checkpoints from before the flag load too
             self.moved[:n] = self._moved(self.storage[:n])
         self.cursor = int(state["cursor"])
         self.num_episodes = int(state["num_episodes"])
         self.generator.set_state(state["generator"])
-        self.assembler._pending = {int(k): [TensorDict.from_dict(v, batch_dims=1)] for k, v in
-                                   state["pending"].items()}
+        self.assembler.load_state_dict(state["pending"])
+
+    @property
+    def stored_episodes(self) -> int:
+        """Episodes held (at most ``max_episodes``)."""
+        return min(self.num_episodes, self.max_episodes)

@@ -1,7 +1,7 @@
 # env=franka_push: the goal-conditioned Franka Panda push task (blockrl.envs.FrankaPushEnv; ECRL's numbers).
 # Every key is a FrankaPushEnv argument; e.g. env.split=cg env.cameras=random:3 env.num_objects=3.
 _target_: blockrl.envs.FrankaPushEnv
-num_objects: 2                     # K objects (1..4); ECRL horizons 30/50/100 for 1/2/3
+num_objects: 2                     # K objects (1..4)
 cameras: [front, left, right]      # fixed views, or "random:N" (N hemisphere cameras drawn per episode)
 image_size: 64
 split: train                       # train | id | cg | cg_same_color | ood
@@ -28,10 +28,12 @@ y_range: [-0.28, 0.28]
 spawn_x: [-0.15, 0.15]             # object and goal spawn region (m)
 spawn_y: [-0.2, 0.2]
 min_spacing: 0.0495
-success_radius: 0.04               # R (m, xy)
-horizon: null                      # null: 30/50/100/150 steps for 1/2/3/4 objects (read by the trainer)
+success_radius: 0.04               # R (m, xy) of is_success (ECRL); the one setting training and evaluation read
+horizon: null                      # episode length (steps) of training and evaluation; null: envs.task.horizon_for,
+                                   # ECRL's 30/50/100 for 1/2/3 objects and 50 more per object beyond (150 for 4)
 terminate_on_success: false
-ee_start: [-0.21, 0.0, 0.02]       # tip start; 2 cm learns faster on 1 object than 3.5 cm (README)
+ee_start: [-0.21, 0.0, 0.02]       # tip start; at 2 cm (below a small object's top) 1-object push learned faster
+                                   # than from 3.5 cm
 moving_objects: null              # objects whose goal is away from their start (null: all); the rest stay put
 moving_order: random              # which objects move: random (drawn per episode) | first (the first ones)
 random_yaw: false
