@@ -20,7 +20,7 @@ from torch import nn
 
 from blockrl.data.rays import image_rays
 from blockrl.data.storage import DatasetWriter
-from blockrl.encoders.layout import SlotLayout
+from blockrl.encoders.layout import SlotLayout, read_layout_file
 from blockrl.envs.cameras import HemisphereSampler, intrinsics
 from blockrl.cli import analyze
 from blockrl.utils.io import load_checkpoint, save_checkpoint
@@ -159,7 +159,8 @@ def test_oracle_analysis_exact_numbers_and_checkpoint(tmp_path, spheres):
     root, scenes = spheres
     oracle = OracleModel(scenes)
     ckpt = tmp_path / "ckpt.pt"
-    before = _fake_checkpoint(ckpt, oracle.layout)
+    _fake_checkpoint(ckpt, oracle.layout)
+    raw = ckpt.read_bytes()
     cfg = _cfg(tmp_path, ckpt, root, "num_input_views=2", "kmeans.k=3", "num_scenes=null",
                "dci.num_bins=4")
     m = analyze.run_analysis(cfg, model=oracle)
@@ -173,12 +174,13 @@ def test_oracle_analysis_exact_numbers_and_checkpoint(tmp_path, spheres):
     assert m["position_blocks"] == [3, 4] and not m["position_blocks_fallback"]
     imp = np.array(m["multi_view"]["dci"]["importance"])  # blocks x factors (shape, size, color, x, y)
     assert imp.argmax(0).tolist() == [1, 2, 0, 3, 4]
-    # the checkpoint: layout updated, everything else kept
-    after = load_checkpoint(ckpt)
-    assert list(after["layout"]["position_blocks"]) == [3, 4]
-    assert after["analysis"]["position_blocks"] == [3, 4]
-    assert after["step"] == 7 and after["extra"] == "kept" and torch.equal(after["model"]["w"], before["model"]["w"])
+    # the checkpoint is only read; the layout goes to the analysis' own layout.json
+    assert ckpt.read_bytes() == raw
     out = Path(cfg.out)
+    layout, summary = read_layout_file(out)
+    assert layout == oracle.layout.with_position_blocks([3, 4]) and m["layout"] == layout.to_dict()
+    assert summary["position_blocks"] == [3, 4] and summary["checkpoint"] == str(ckpt)
+    assert summary["dci"] == {k: m[k] for k in ("D", "C", "I")} and summary["factor_names"][3:] == ["x", "y"]
     saved = json.loads((out / "metrics.json").read_text())
     assert saved["position_blocks"] == [3, 4]
     for f in ["novel_views.png", "decomposition.png", "block_swaps.png", "importance.png", "importance_single_view.png",
@@ -227,7 +229,9 @@ def test_osrt_layout_keeps_checkpoint_and_errors(tmp_path, spheres):
     m = analyze.run_analysis(_cfg(tmp_path, ckpt, root, "num_input_views=2", "kmeans.k=3", "dci.num_blocks=5",
                                   "figures.scenes=1"), model=oracle)
     assert m["candidate_slots"] == [0, 1, 2, 3, 4] and not m["has_blocks"]
-    assert "checkpoint_note" in m and ckpt.read_bytes() == raw
+    assert ckpt.read_bytes() == raw
+    layout, summary = read_layout_file(Path(tmp_path / "out" / "layout.json"))
+    assert layout == oracle.layout and "no blocks" in summary["note"]  # OSRT: its own layout, no position blocks
     assert m["fg_ari"] == pytest.approx(1.0)
     with pytest.raises(ValueError, match="num_input_views=5"):
         analyze.run_analysis(_cfg(tmp_path, ckpt, root, "num_input_views=5", "dci.num_blocks=5"), model=oracle)
@@ -250,20 +254,24 @@ def test_real_scene_model_end_to_end(tmp_path, spheres):
     # encoder=blockslot at scale=tiny, as blockrl-pretrain builds it
     cfg = OmegaConf.create({"scale": OmegaConf.load(Path(CONF) / "scale" / "tiny.yaml"),
                             "encoder": OmegaConf.load(Path(CONF) / "encoder" / "blockslot.yaml")})
-    model = build_scene_model(OmegaConf.to_container(cfg, resolve=True)["encoder"])
+    cfg_enc = OmegaConf.to_container(cfg, resolve=True)["encoder"]
+    model = build_scene_model(cfg_enc)
     ckpt = tmp_path / "checkpoint.pt"
     model.save(ckpt, step=3)
-    weights = load_checkpoint(ckpt)["model"]
+    raw = ckpt.read_bytes()
     cfg = _cfg(tmp_path, ckpt, root, "num_input_views=3", "kmeans.k=2", "figures.scenes=1")
     m = analyze.run_analysis(cfg)
     assert 0 < m["psnr"] < 60 and -1 <= m["fg_ari"] <= 1
-    assert m["candidate_slots"] == [2, 3, 4]
-    after = load_checkpoint(ckpt)
-    assert after["step"] == 3 and list(after["layout"]["position_blocks"]) == m["position_blocks"]
-    assert all(torch.equal(after["model"][k], v) for k, v in weights.items())
-    from blockrl.encoders.scene_model import load_scene_model
+    assert m["candidate_slots"] == [2, 3, 4] and m["position_blocks"]
+    assert ckpt.read_bytes() == raw  # byte-identical: analysis never writes into the pretraining checkpoint
+    # the layout round-trips into the encoder built for RL (encoder.checkpoint=... encoder.layout=<analysis dir>)
+    from blockrl.encoders import build_encoder, load_encoder
 
-    assert load_scene_model(ckpt).layout.position_blocks == tuple(m["position_blocks"])
+    assert load_encoder(ckpt).layout.position_blocks == ()
+    enc_cfg = {**cfg_enc, "checkpoint": str(ckpt), "layout": str(cfg.out)}
+    enc = build_encoder(enc_cfg)
+    assert enc.layout.position_blocks == tuple(m["position_blocks"]) and enc.layout == model.layout.with_position_blocks(
+        m["position_blocks"])
 
 
 @pytest.mark.slow
@@ -285,8 +293,9 @@ def test_console_chain_generate_pretrain_analyze(tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert m["novel_views"] and np.isfinite(m["psnr"]) and set(m["table7"]) == {"multi_view", "single_view"}
     assert (out / "novel_views.png").is_file() and (out / "importance.png").is_file()
-    layout = load_checkpoint(enc / "checkpoint.pt")["layout"]
-    assert list(layout["position_blocks"]) == m["position_blocks"]
+    layout, _ = read_layout_file(out)
+    assert list(layout.position_blocks) == m["position_blocks"]
+    assert load_checkpoint(enc / "checkpoint.pt")["layout"]["position_blocks"] == []  # the checkpoint is unchanged
 
 
 def test_display_ids_share_colours_with_ground_truth():
@@ -307,3 +316,17 @@ def test_object_crop_uses_slot_mask_else_object_mask():
     weight[1, 4:8, 4:8] = 1.0
     crop = analyze._object_crop(views, weight, obj, obj, 8)
     assert tuple(crop[4, 4]) == (255, 0, 0)
+
+
+def test_quickstart_trains_the_image_policy_on_the_analysed_layout(tmp_path):
+    """The quickstart's image RL stage reads the checkpoint of the pretrain stage and the layout of the analysis
+    stage, each from that stage's own folder."""
+    from blockrl.cli.quickstart import stages
+
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        cfg = compose("quickstart", overrides=[f"out={tmp_path}"])
+    plan = dict(stages(cfg, tmp_path))
+    analysis_out = next(a for a in plan["analyze"] if a.startswith("out="))[4:]
+    ckpt = next(a for a in plan["analyze"] if a.startswith("checkpoint="))[len("checkpoint="):]
+    assert f"encoder.layout={analysis_out}" in plan["train_image"]
+    assert f"encoder.checkpoint={ckpt}" in plan["train_image"]

@@ -31,7 +31,7 @@ def test_every_entry_point_has_a_console_script():
     pyproject = (CONF.parents[1] / "pyproject.toml").read_text()
     for name in ENTRY_POINTS:
         assert f"blockrl.cli.{name}:main" in pyproject, name
-        assert (CONF.parent / "train" / f"{name}.py").is_file(), name
+        assert (CONF.parent / "cli" / f"{name}.py").is_file(), name
 
 
 @pytest.mark.parametrize("scale", SCALES)
@@ -72,3 +72,12 @@ def test_each_scale_says_where_its_rl_settings_come_from():
     assert paper.her_ratio == 0.3 and paper.lr_drop.at_success is None and paper.moved_fraction == 0.0
     assert small.her_ratio == 0.8 and small.lr_drop.at_success == 0.85 and small.lr_drop.lr == 1e-4
     assert _compose("train", ["scale=small", "rl.lr_drop.at_success=null"]).rl.lr_drop.at_success is None
+
+
+def test_analyze_config_has_no_checkpoint_rewrite_and_image_encoders_take_a_layout():
+    """blockrl-analyze never writes the checkpoint (no update_checkpoint key); every image encoder config has
+    ``checkpoint`` and ``layout`` (blockrl's keys, null by default)."""
+    assert "update_checkpoint" not in _compose("analyze", ["checkpoint=x", "data=y"])
+    for option in sorted(p.stem for p in (CONF / "encoder").glob("*.yaml") if p.stem != "state"):
+        enc = _compose("train", [f"encoder={option}"]).encoder
+        assert enc.checkpoint is None and enc.layout is None, option

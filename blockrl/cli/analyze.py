@@ -5,18 +5,21 @@
 On the first ``num_scenes`` scenes of the dataset's ``part`` it encodes the first ``num_input_views`` views
 (multi-view) and, for Table 7, the first view alone (single-view), renders every *other* view in full and writes:
 
-- ``metrics.json``: PSNR and FG-ARI on the novel views (``fg_ari_objects``: objects only, agent left out too), DCI (D, C, I, the importance matrix), per setting
-  (``multi_view``, ``single_view``), the position blocks and the k-means cluster/factor agreement;
+- ``metrics.json``: PSNR and FG-ARI on the novel views (``fg_ari_objects``: objects only, agent left out too),
+  DCI (D, C, I, the importance matrix), per setting (``multi_view``, ``single_view``), the position blocks and
+  the k-means cluster/factor agreement;
 - ``novel_views.png`` (GT vs prediction, segments), ``decomposition.png`` (per-slot shares), ``block_swaps.png``
   (the block most important for each factor swapped between two objects, re-rendered from novel views; Fig. 3),
   ``kmeans/block_<m>.png`` (clusters of each block with object crops; Fig. 9), ``importance.png`` (Fig. 10),
-  ``importance_single_view.png``, and ``pretrain_curves.png`` when ``pretrain.csv`` lies beside the checkpoint.
+  ``importance_single_view.png``, and ``pretrain_curves.png`` when ``pretrain.csv`` lies beside the checkpoint;
+- ``layout.json``: the model's SlotLayout with, for layouts with blocks (block-slot models), the blocks that DCI
+  finds dominated by x, y as ``position_blocks`` (which the Block Transformer policy reads), and the analysis
+  summary behind them. ``blockrl-train encoder.checkpoint=CKPT encoder.layout=OUT`` adopts it. The checkpoint is
+  only read: no stage rewrites another stage's files.
 
 Objects are matched to slots by Hungarian matching of mask IoU on the novel views; objects not visible in any
-novel view are left out of DCI and k-means. Layouts with blocks (block-slot models) get the blocks that DCI finds
-dominated by x, y written into the checkpoint's ``layout.position_blocks`` (atomically, everything else kept),
-which the Block Transformer policy reads. Layouts without blocks (OSRT) are analysed with ``dci.num_blocks``
-contiguous pseudo-blocks of their slots, and their checkpoint is left unchanged.
+novel view are left out of DCI and k-means. Layouts without blocks (OSRT) are analysed with ``dci.num_blocks``
+contiguous pseudo-blocks of their slots, and their ``layout.json`` is their own layout.
 """
 from __future__ import annotations
 
@@ -42,7 +45,8 @@ from blockrl.metrics import (
     novel_views,
     psnr,
 )
-from blockrl.utils.io import load_checkpoint, prepare_out, resolve_device, save_checkpoint, write_metrics
+from blockrl.encoders.layout import LAYOUT_FILE, write_layout_file
+from blockrl.utils.io import prepare_out, resolve_device, write_metrics
 from blockrl.viz.analysis import decomposition_figure, importance_heatmap, kmeans_figure, novel_view_figure, swap_figure
 from blockrl.viz.images import composite, crop_to_mask, save_png, stack_vertical
 
@@ -264,142 +268,196 @@ def kmeans_blocks(col: Collected, num_blocks: int, kcfg, seed: int, out_dir: Pat
     return result
 
 
-def update_checkpoint(path: Path, position_blocks: list[int], analysis: dict) -> dict:
-    """Write ``layout.position_blocks`` and ``analysis`` into the checkpoint atomically (all else kept)."""
-    from blockrl.encoders.layout import SlotLayout
-
-    state = load_checkpoint(path)
-    layout = SlotLayout.from_dict(state["layout"]).with_position_blocks(position_blocks)
-    state["layout"] = layout.to_dict()
-    state["analysis"] = {**(state.get("analysis") or {}), **analysis}
-    save_checkpoint(path, state)
-    return state["layout"]
-
-
-def run_analysis(cfg: DictConfig, model=None) -> dict:
-    """The analysis of ``cfg`` (analyze.yaml); ``model`` analyses an in-memory scene model instead of loading
-    ``cfg.checkpoint`` (whose layout is still the one updated)."""
-    from blockrl.data.loader import MultiViewDataset
-    from blockrl.encoders.scene_model import load_scene_model
-
-    t0 = time.time()
-    out = prepare_out(cfg.out)
-    ckpt = Path(str(cfg.checkpoint)).expanduser()
-    device = resolve_device(cfg.device)
-    torch.manual_seed(int(cfg.seed))
-    if model is None:
-        model = load_scene_model(ckpt, map_location=device)
-    model = model.to(device).eval()
-    layout = model.layout
-    num_blocks = layout.num_blocks or int(cfg.dci.num_blocks)
-    if layout.slot_dim % num_blocks:
-        raise ValueError(f"dci.num_blocks={num_blocks} does not divide the slot size {layout.slot_dim}")
-    probe = MultiViewDataset(cfg.data, cfg.part, num_input_views=1, full_view=True)
-    v = probe.num_views
+def view_settings(cfg: DictConfig, num_views: int) -> tuple[list[int], list[int], dict[str, list[int]]]:
+    """``(input views, novel views, {setting: input views})`` of the multi- and single-view settings."""
     n_in = int(cfg.num_input_views)
-    if not 1 <= n_in < v:
-        raise ValueError(f"num_input_views={n_in} must lie in 1..{v - 1}: the dataset has {v} views per scene and "
-                         "at least one must stay novel")
+    if not 1 <= n_in < num_views:
+        raise ValueError(f"num_input_views={n_in} must lie in 1..{num_views - 1}: the dataset has {num_views} views "
+                         "per scene and at least one must stay novel")
     inputs = list(range(n_in))
-    targets = novel_views(v, inputs)
     settings = {"multi_view": inputs, "single_view": [int(cfg.single_view)]}
     if settings["single_view"][0] not in inputs:
         raise ValueError(f"single_view={cfg.single_view} must be one of the multi-view inputs {inputs}, so both "
                          "settings render the same novel views")
-    n = probe.num_scenes if cfg.num_scenes is None else min(int(cfg.num_scenes), probe.num_scenes)
-    scenes = list(range(n))
-    cands = candidate_slots(model, str(cfg.match_slots))
-    ignore = [int(i) for i in cfg.fg_ignore_ids]
-    metrics: dict[str, Any] = {
-        "checkpoint": str(ckpt), "data": str(cfg.data), "part": cfg.part, "num_views": v, "input_views": inputs,
-        "novel_views": targets, "candidate_slots": cands, "num_blocks": num_blocks,
-        "has_blocks": layout.num_blocks is not None, "fg_ignore_ids": ignore,
-    }
+    return inputs, novel_views(num_views, inputs), settings
+
+
+@dataclass
+class _Analysis:
+    """What the stages of one analysis share."""
+
+    cfg: DictConfig
+    model: Any
+    out: Path
+    ckpt: Path
+    device: torch.device
+    num_blocks: int
+    candidates: list[int]
+    height: int
+    width: int
+    metrics: dict
+    files: list = field(default_factory=list)
+
+
+def _score_settings(a: _Analysis, settings: dict, targets: list[int], scenes: list[int], ignore: list[int]):
+    """Collect every view setting and its DCI into ``a.metrics``; ``({setting: Collected}, {setting: DCI})``."""
+    from blockrl.data.loader import MultiViewDataset
+
+    cfg = a.cfg
     results: dict[str, Collected] = {}
-    dcis = {}
+    dcis: dict[str, DCIResult | None] = {}
     for name, views in settings.items():
         ds = MultiViewDataset(cfg.data, cfg.part, input_views=views, target_views=targets, full_view=True)
-        col = collect(model, ds, scenes, int(cfg.batch_size), cands, int(cfg.figures.scenes) if name == "multi_view" else 0,
-                      int(cfg.kmeans.crop), device, ignore)
+        keep = int(cfg.figures.scenes) if name == "multi_view" else 0
+        col = collect(a.model, ds, scenes, int(cfg.batch_size), a.candidates, keep, int(cfg.kmeans.crop), a.device,
+                      ignore)
         results[name] = col
         s = col.summary()
-        dci = run_dci(col, num_blocks, cfg.dci)
+        dci = run_dci(col, a.num_blocks, cfg.dci)
         dcis[name] = dci
         if dci is None:
             s.update(D=None, C=None, I=None, dci_error=f"only {len(col.codes)} visible matched objects (need 8)")
         else:
             s.update(D=dci.disentanglement, C=dci.completeness, I=dci.informativeness, dci=dci.to_dict())
-        metrics[name] = s
-    multi = results["multi_view"]
+        a.metrics[name] = s
     table_keys = ("psnr", "fg_ari", "fg_ari_objects", "D", "C", "I")  # Table 1's columns, object-only FG-ARI too
-    metrics.update({k: metrics["multi_view"][k] for k in table_keys})
-    metrics["table7"] = {n: {k: metrics[n][k] for k in table_keys} for n in settings}
-    files = []
-    h, w = probe.height, probe.width
-    # pictures -----------------------------------------------------------------------------------------------
-    if multi.figures:
-        nv_figs, dec_rows = [], []
-        for fig in multi.figures:
-            t = fig["targets"].shape[0]
-            per_view = [float(psnr(torch.from_numpy(fig["preds"][j:j + 1]), torch.from_numpy(fig["targets"][j:j + 1]))[0])
-                        for j in range(t)]
-            ids = display_ids(layout, fig["match"], cands == list(layout.objects))
-            nv_figs.append(novel_view_figure(list(fig["inputs"]), list(fig["targets"]), list(fig["preds"]),
-                                             list(fig["seg"]), list(ids[fig["weights"].argmax(-1)]), per_view,
-                                             title=f"scene {fig['scene']}"))
-            nd = min(t, int(cfg.figures.views))
-            dec_rows.append(decomposition_figure(list(fig["preds"][:nd]), list(fig["weights"][:nd]), slot_names(model),
-                                                 targets=list(fig["targets"][:nd])))
-        files.append(save_png(out / "novel_views.png", stack_vertical(nv_figs, pad=10)))
-        files.append(save_png(out / "decomposition.png", stack_vertical(dec_rows, pad=10)))
+    a.metrics.update({k: a.metrics["multi_view"][k] for k in table_keys})
+    a.metrics["table7"] = {n: {k: a.metrics[n][k] for k in table_keys} for n in settings}
+    return results, dcis
+
+
+def _scene_figures(a: _Analysis, multi: Collected) -> None:
+    """``novel_views.png`` (GT, prediction, segments) and ``decomposition.png`` of the kept scenes."""
+    if not multi.figures:
+        return
+    layout = a.model.layout
+    nv_figs, dec_rows = [], []
+    for fig in multi.figures:
+        t = fig["targets"].shape[0]
+        per_view = [float(psnr(torch.from_numpy(fig["preds"][j:j + 1]), torch.from_numpy(fig["targets"][j:j + 1]))[0])
+                    for j in range(t)]
+        ids = display_ids(layout, fig["match"], a.candidates == list(layout.objects))
+        nv_figs.append(novel_view_figure(list(fig["inputs"]), list(fig["targets"]), list(fig["preds"]),
+                                         list(fig["seg"]), list(ids[fig["weights"].argmax(-1)]), per_view,
+                                         title=f"scene {fig['scene']}"))
+        nd = min(t, int(a.cfg.figures.views))
+        dec_rows.append(decomposition_figure(list(fig["preds"][:nd]), list(fig["weights"][:nd]), slot_names(a.model),
+                                             targets=list(fig["targets"][:nd])))
+    a.files.append(save_png(a.out / "novel_views.png", stack_vertical(nv_figs, pad=10)))
+    a.files.append(save_png(a.out / "decomposition.png", stack_vertical(dec_rows, pad=10)))
+
+
+def _importance_figures(a: _Analysis, dcis: dict) -> None:
+    """``importance.png`` (multi-view) and ``importance_<setting>.png``: the DCI importance matrices (Fig. 10)."""
     for name, dci in dcis.items():
         if dci is None:
             continue
         suffix = "" if name == "multi_view" else f"_{name}"
-        files.append(importance_heatmap(dci.importance.T, dci.factor_names, [f"b{m}" for m in range(num_blocks)],
-                                        out / f"importance{suffix}.png",
-                                        title=f"feature importance ({name.replace('_', '-')}): D {dci.disentanglement:.2f} "
-                                              f"C {dci.completeness:.2f} I {dci.informativeness:.2f}"))
-    dci = dcis["multi_view"]
-    if dci is not None:
-        swaps = []
-        for fig in multi.figures:
-            res = block_swaps(model, fig, dci.importance, dci.factor_names, num_blocks, int(cfg.figures.views), h, w,
-                               device)
-            if res is not None:
-                swaps.append(res)
-        if swaps:
-            files.append(save_png(out / "block_swaps.png", stack_vertical([s[0] for s in swaps], pad=12)))
-            metrics["block_swaps"] = [s[1] for s in swaps]
-        if len(multi.codes) >= 2:
-            metrics["kmeans"] = kmeans_blocks(multi, num_blocks, cfg.kmeans, int(cfg.seed), out / "kmeans")
-            files += sorted(str(p) for p in (out / "kmeans").glob("block_*.png"))
-        # position blocks -> checkpoint ---------------------------------------------------------------------
-        if "x" in dci.factor_names and "y" in dci.factor_names:
-            blocks, fallback = find_position_blocks(dci.importance, dci.factor_names, ("x", "y"),
-                                                    float(cfg.dci.position_threshold))
-            metrics["position_blocks"] = blocks
-            metrics["position_blocks_fallback"] = fallback
-            if layout.num_blocks is not None and cfg.update_checkpoint:
-                analysis = {"position_blocks": blocks, "position_blocks_fallback": fallback,
-                            "dci": {k: metrics["multi_view"][k] for k in ("D", "C", "I")},
-                            "importance": dci.importance.tolist(), "factor_names": dci.factor_names,
-                            "analysis_dir": str(out)}
-                metrics["checkpoint_layout"] = update_checkpoint(ckpt, blocks, analysis)
-            elif layout.num_blocks is None:
-                metrics["checkpoint_note"] = "layout has no blocks (OSRT): checkpoint left unchanged"
-    log = ckpt.parent / "pretrain.csv"  # the pretraining curves (Fig. 11), when the checkpoint has its log beside it
-    if log.is_file():
-        from blockrl.viz.curves import plot_curves
+        title = (f"feature importance ({name.replace('_', '-')}): D {dci.disentanglement:.2f} "
+                 f"C {dci.completeness:.2f} I {dci.informativeness:.2f}")
+        a.files.append(importance_heatmap(dci.importance.T, dci.factor_names, [f"b{m}" for m in range(a.num_blocks)],
+                                          a.out / f"importance{suffix}.png", title=title))
 
-        try:
-            files.append(plot_curves(log, out / "pretrain_curves.png", y=list(cfg.curves), title="pretraining"))
-        except (KeyError, ValueError) as e:
-            metrics["curves_note"] = f"pretraining curves not drawn: {e}"
-    metrics["files"] = [str(Path(f).relative_to(out)) for f in files]
-    metrics["wall_s"] = time.time() - t0
-    write_metrics(out, metrics)
-    return metrics
+
+def _swaps_and_kmeans(a: _Analysis, multi: Collected, dci: DCIResult) -> None:
+    """``block_swaps.png`` (Fig. 3) and ``kmeans/block_<m>.png`` (Fig. 9) with their numbers in the metrics."""
+    swaps = []
+    for fig in multi.figures:
+        res = block_swaps(a.model, fig, dci.importance, dci.factor_names, a.num_blocks, int(a.cfg.figures.views),
+                          a.height, a.width, a.device)
+        if res is not None:
+            swaps.append(res)
+    if swaps:
+        a.files.append(save_png(a.out / "block_swaps.png", stack_vertical([s[0] for s in swaps], pad=12)))
+        a.metrics["block_swaps"] = [s[1] for s in swaps]
+    if len(multi.codes) >= 2:
+        a.metrics["kmeans"] = kmeans_blocks(multi, a.num_blocks, a.cfg.kmeans, int(a.cfg.seed), a.out / "kmeans")
+        a.files.extend(sorted(str(p) for p in (a.out / "kmeans").glob("block_*.png")))
+
+
+def _write_layout(a: _Analysis, dci: DCIResult | None) -> None:
+    """``OUT/layout.json``: the model's layout with the position blocks DCI finds dominated by x and y (layouts
+    with blocks), and the summary behind them; ``blockrl-train encoder.layout=OUT`` adopts it. The checkpoint is
+    never written."""
+    layout = a.model.layout
+    analysis: dict[str, Any] = {"checkpoint": str(a.ckpt), "analysis_dir": str(a.out), "position_blocks": None}
+    if dci is not None and "x" in dci.factor_names and "y" in dci.factor_names:
+        blocks, fallback = find_position_blocks(dci.importance, dci.factor_names, ("x", "y"),
+                                                float(a.cfg.dci.position_threshold))
+        a.metrics["position_blocks"] = blocks
+        a.metrics["position_blocks_fallback"] = fallback
+        analysis.update(position_blocks=blocks, position_blocks_fallback=fallback,
+                        dci={k: a.metrics["multi_view"][k] for k in ("D", "C", "I")},
+                        importance=dci.importance.tolist(), factor_names=dci.factor_names)
+        if layout.num_blocks is not None:
+            layout = layout.with_position_blocks(blocks)
+    if layout.num_blocks is None:
+        analysis["note"] = "layout has no blocks (OSRT): it is the model's own, position blocks are pseudo-blocks"
+    elif analysis["position_blocks"] is None:
+        analysis["note"] = "no position blocks found (DCI needs 8 visible objects and x, y factors): layout unchanged"
+    write_layout_file(a.out, layout, analysis)
+    a.metrics["layout"] = layout.to_dict()
+    a.metrics["layout_file"] = LAYOUT_FILE
+
+
+def _pretrain_curves(a: _Analysis) -> None:
+    """``pretrain_curves.png`` (Fig. 11) when the checkpoint has its ``pretrain.csv`` beside it."""
+    log = a.ckpt.parent / "pretrain.csv"
+    if not log.is_file():
+        return
+    from blockrl.viz.curves import plot_curves
+
+    try:
+        a.files.append(plot_curves(log, a.out / "pretrain_curves.png", y=list(a.cfg.curves), title="pretraining"))
+    except (KeyError, ValueError) as e:
+        a.metrics["curves_note"] = f"pretraining curves not drawn: {e}"
+
+
+def _setup(cfg: DictConfig, model) -> tuple[_Analysis, Any]:
+    """The model on its device, the dataset probe and the metrics' header; ``(analysis state, probe)``."""
+    from blockrl.data.loader import MultiViewDataset
+    from blockrl.encoders.checkpoint import load_encoder
+
+    out = prepare_out(cfg.out)
+    ckpt = Path(str(cfg.checkpoint)).expanduser()
+    device = resolve_device(cfg.device)
+    torch.manual_seed(int(cfg.seed))
+    model = (load_encoder(ckpt, map_location=device) if model is None else model).to(device).eval()
+    layout = model.layout
+    num_blocks = layout.num_blocks or int(cfg.dci.num_blocks)
+    if layout.slot_dim % num_blocks:
+        raise ValueError(f"dci.num_blocks={num_blocks} does not divide the slot size {layout.slot_dim}")
+    probe = MultiViewDataset(cfg.data, cfg.part, num_input_views=1, full_view=True)
+    a = _Analysis(cfg, model, out, ckpt, device, num_blocks, candidate_slots(model, str(cfg.match_slots)),
+                  probe.height, probe.width, {})
+    return a, probe
+
+
+def run_analysis(cfg: DictConfig, model=None) -> dict:
+    """The analysis of ``cfg`` (analyze.yaml) into ``cfg.out``; ``model`` analyses an in-memory encoder instead of
+    loading ``cfg.checkpoint``. Reads the checkpoint, never writes it: the layout goes to ``out/layout.json``."""
+    t0 = time.time()
+    a, probe = _setup(cfg, model)
+    inputs, targets, settings = view_settings(cfg, probe.num_views)
+    n = probe.num_scenes if cfg.num_scenes is None else min(int(cfg.num_scenes), probe.num_scenes)
+    ignore = [int(i) for i in cfg.fg_ignore_ids]
+    a.metrics.update({
+        "checkpoint": str(a.ckpt), "data": str(cfg.data), "part": cfg.part, "num_views": probe.num_views,
+        "input_views": inputs, "novel_views": targets, "candidate_slots": a.candidates, "num_blocks": a.num_blocks,
+        "has_blocks": a.model.layout.num_blocks is not None, "fg_ignore_ids": ignore,
+    })
+    results, dcis = _score_settings(a, settings, targets, list(range(n)), ignore)
+    multi, dci = results["multi_view"], dcis["multi_view"]
+    _scene_figures(a, multi)
+    _importance_figures(a, dcis)
+    if dci is not None:
+        _swaps_and_kmeans(a, multi, dci)
+    _write_layout(a, dci)
+    _pretrain_curves(a)
+    a.metrics["files"] = [str(Path(f).relative_to(a.out)) for f in a.files]
+    a.metrics["wall_s"] = time.time() - t0
+    write_metrics(a.out, a.metrics)
+    return a.metrics
 
 
 @hydra.main(config_path="../conf", config_name="analyze", version_base="1.3")
@@ -413,7 +471,7 @@ def main(cfg: DictConfig) -> None:
     m = run_analysis(cfg)
     print(f"[blockrl-analyze] PSNR {m['psnr']:.2f}  FG-ARI {m['fg_ari']:.3f}  object FG-ARI {m['fg_ari_objects']:.3f}  "
           f"D {m['D']}  C {m['C']}  I {m['I']}  "
-          f"position blocks {m.get('position_blocks')} -> {cfg.out}/metrics.json")
+          f"position blocks {m.get('position_blocks')} -> {cfg.out}/metrics.json, {cfg.out}/{LAYOUT_FILE}")
 
 
 if __name__ == "__main__":

@@ -1,8 +1,9 @@
 """``blockrl-quickstart``: the whole blockrl chain at ``scale=tiny``, as a user would run it by hand.
 
 Every stage calls the same console entry point a user would (so the quickstart also proves those commands work),
-with its output in ``out/<stage>``. Stages whose ``metrics.json`` already exists are skipped, so rerunning after an
-interruption continues. ``out/metrics.json`` records each stage's wall time and the report's location.
+with its output in ``out/<stage>``; no stage writes into another's folder (the image RL stage reads the encoder
+checkpoint from ``out/encoder`` and the layout the analysis found from ``out/analysis/layout.json``). Stages whose
+``metrics.json`` already exists are skipped, so rerunning after an interruption continues. ``out/metrics.json`` records each stage's wall time and the report's location.
 """
 from __future__ import annotations
 
@@ -37,7 +38,7 @@ def stages(cfg: DictConfig, out: Path) -> list[tuple[str, list[str]]]:
         ("train_state", ["blockrl-train", "encoder=state", f"policy={cfg.policy}", "env.num_objects=1",
                          f"frames={cfg.state_frames}", f"out={out / 'rl-state'}", *common, *ov.train_state]),
         ("train_image", ["blockrl-train", f"encoder={cfg.encoder}", f"encoder.checkpoint={enc / 'checkpoint.pt'}",
-                         f"policy={cfg.policy}", "env.num_objects=1", f"frames={cfg.image_frames}",
+                         f"encoder.layout={out / 'analysis'}", f"policy={cfg.policy}", "env.num_objects=1", f"frames={cfg.image_frames}",
                          f"out={out / 'rl-image'}", *common, *ov.train_image]),
         ("eval_state", ["blockrl-eval", f"run={out / 'rl-state'}", f"out={out / 'rl-state' / 'eval'}",
                         f"episodes={cfg.eval_episodes}", f"seeds={cfg.eval_seeds}", *common, *ov.eval_state]),

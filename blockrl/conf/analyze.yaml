@@ -1,6 +1,7 @@
 # blockrl-analyze checkpoint=runs/enc/checkpoint.pt data=data/franka3d-tiny out=runs/enc/analysis
 # Metrics (PSNR, FG-ARI, DCI; multi- vs single-view, Table 7) and figures (Fig. 3, 7, 9, 10) of a scene model;
-# writes the position blocks into the checkpoint's layout (block-slot models).
+# writes the layout it finds (position blocks, block-slot models) to ${out}/layout.json, never into the checkpoint:
+#   blockrl-train encoder=blockslot encoder.checkpoint=runs/enc/checkpoint.pt encoder.layout=runs/enc/analysis ...
 defaults:
   - common
   - scale: tiny
@@ -16,7 +17,6 @@ match_slots: auto    # auto | objects (layout.objects) | all; auto = objects for
 fg_ignore_ids: [0]   # ground-truth ids left out of FG-ARI (0 = background; the agent counts as a segment)
 device: cpu          # cpu | cuda | auto
 threads: null        # torch threads (null: torch default), as blockrl-pretrain/train/eval
-update_checkpoint: true
 dci:
   n_estimators: ${scale.analyze.dci_estimators}
   max_depth: 3
