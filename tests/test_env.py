@@ -338,6 +338,8 @@ def test_blockrl_render_writes_png_and_metrics(tmp_path):
     ep = metrics["episodes"][0]
     assert ep["split"] == "ood" and len(ep["cameras"]) == 2
     assert ep["objects"][0]["color"] in ("pink", "lime", "navy", "teal", "olive", "maroon")
+    xy, goal = np.asarray(ep["object_pos"])[:, :2], np.asarray(ep["desired_goal"])
+    assert ep["reward"] == pytest.approx(-np.linalg.norm(xy - goal, axis=-1).mean(), abs=1e-6) and ep["reward"] < 0
 
 
 def test_env_config_instantiates_with_the_documented_defaults():

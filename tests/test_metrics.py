@@ -235,3 +235,29 @@ def test_dci_deterministic():
     a = compute_dci(code, fac, 2, n_estimators=5, seed=4)
     b = compute_dci(code, fac, 2, n_estimators=5, seed=4)
     assert a.disentanglement == b.disentanglement and np.array_equal(a.importance, b.importance)
+
+
+# ---------------------------------------------------------------- RL metrics (Eq. 11-16) and the task functions
+def test_rl_metrics_are_the_task_functions_in_float64():
+    """blockrl.metrics.rl scores with blockrl.envs.task's reward and success, in float64, as an independent
+    numpy computation does."""
+    from blockrl.envs.task import goal_distance, is_success, push_reward
+    from blockrl.metrics import rl
+
+    g = torch.Generator().manual_seed(3)
+    ach = torch.cat([torch.rand(40, 3, 2, generator=g) * 0.1, torch.zeros(40, 3, 1)], -1)  # z is ignored
+    des = torch.cat([torch.rand(40, 3, 2, generator=g) * 0.1, torch.ones(40, 3, 1)], -1)
+    a, d = ach[..., :2].double().numpy(), des[..., :2].double().numpy()
+    dist = np.sqrt(((a - d) ** 2).sum(-1))
+    np.testing.assert_allclose(rl.object_distances(ach, des), dist, rtol=1e-15)
+    np.testing.assert_array_equal(rl.object_distances(ach, des), goal_distance(a, d))
+    np.testing.assert_array_equal(rl.reward(ach, des), push_reward(a, d))
+    np.testing.assert_allclose(rl.reward(ach, des), -dist.mean(-1), rtol=1e-15)
+    np.testing.assert_array_equal(rl.success(ach, des, 0.06), (dist < 0.06).all(-1).astype(np.float64))
+    np.testing.assert_array_equal(rl.success(ach, des, 0.06), is_success(a, d, 0.06))
+    assert 0 < rl.success(ach, des, 0.06).mean() < 1
+    # the float32 torch path (env, replay) agrees with the float64 one to float32 precision
+    np.testing.assert_allclose(push_reward(ach, des).numpy(), rl.reward(ach, des), rtol=1e-6)
+    np.testing.assert_array_equal(is_success(ach, des, 0.06).numpy(), rl.success(ach, des, 0.06) == 1)
+    with pytest.raises(ValueError, match=r"must both be \[..., K, 2\] positions"):
+        rl.reward(np.zeros((2, 2)), np.zeros((2, 3)))

@@ -18,6 +18,7 @@ from blockrl.utils.io import prepare_out, write_metrics
 def render_episode(env, scale_up: int = 2) -> tuple[np.ndarray, dict]:
     """Reset ``env`` and lay out every view (start, start segmentation, goal, goal segmentation)."""
     from blockrl.envs.attributes import COLOR_NAMES, FACTOR_NAMES, SHAPES, SIZES
+    from blockrl.envs.task import push_reward
     from blockrl.viz.images import colorize_segmentation, image_grid, upscale
 
     td = env.reset()
@@ -40,7 +41,7 @@ def render_episode(env, scale_up: int = 2) -> tuple[np.ndarray, dict]:
         "object_pos": td["object_pos"].tolist(),
         "desired_goal": td["desired_goal"].tolist(),
         "ee_pos": td["ee_pos"].tolist(),
-        "reward": float(-np.linalg.norm(td["achieved_goal"].numpy() - td["desired_goal"].numpy(), axis=-1).mean()),
+        "reward": float(push_reward(td["achieved_goal"].numpy(), td["desired_goal"].numpy())),
         "cameras": [cam.name for cam in env.cameras],
         "cam_extrinsics": td["cam_extrinsics"].tolist(),
         "cam_intrinsics": td["cam_intrinsics"].tolist(),

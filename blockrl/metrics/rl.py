@@ -3,13 +3,15 @@
 All functions take per-episode arrays (numpy or torch; returned as numpy):
 - ``achieved`` / ``desired``: ``[E, K, 2]`` final object xy positions and their goals (metres),
 - ``rewards``: ``[E, T]`` per-step rewards (or a list of E 1-D arrays for episodes of unequal length).
-Distances are xy Euclidean, as the reward (Eq. 11) and the success test (Eq. 12) use them.
+Distances, reward (Eq. 11) and success (Eq. 12) are :mod:`blockrl.envs.task`'s, computed here in float64.
 """
 from __future__ import annotations
 
 from typing import Iterable, Mapping, Sequence
 
 import numpy as np
+
+from blockrl.envs.task import goal_distance, is_success, push_reward
 
 METRIC_NAMES: tuple[str, ...] = (
     "success_rate",
@@ -26,22 +28,26 @@ def _np(x) -> np.ndarray:
     return np.asarray(x, dtype=np.float64)
 
 
-def object_distances(achieved, desired) -> np.ndarray:
-    """``[..., K]`` xy distance of each object to its goal; inputs ``[..., K, 2]`` (extra coords ignored)."""
+def _positions(achieved, desired) -> tuple[np.ndarray, np.ndarray]:
     a, d = _np(achieved), _np(desired)
     if a.shape != d.shape or a.ndim < 2 or a.shape[-1] < 2:
         raise ValueError(f"achieved {a.shape} and desired {d.shape} must both be [..., K, 2] positions")
-    return np.linalg.norm(a[..., :2] - d[..., :2], axis=-1)
+    return a, d
+
+
+def object_distances(achieved, desired) -> np.ndarray:
+    """``[..., K]`` xy distance of each object to its goal; inputs ``[..., K, 2]`` (extra coords ignored)."""
+    return goal_distance(*_positions(achieved, desired))
 
 
 def reward(achieved, desired) -> np.ndarray:
     """Eq. 11: minus the mean object-goal distance, ``[...]``."""
-    return -object_distances(achieved, desired).mean(axis=-1)
+    return push_reward(*_positions(achieved, desired))
 
 
 def success(achieved, desired, radius: float) -> np.ndarray:
     """Eq. 12: 1 where every object is within ``radius`` of its goal, ``[...]``."""
-    return (object_distances(achieved, desired) < radius).all(axis=-1).astype(np.float64)
+    return is_success(*_positions(achieved, desired), radius).astype(np.float64)
 
 
 def success_fraction(achieved, desired, radius: float) -> np.ndarray:
@@ -100,7 +106,7 @@ def object_progress(start_achieved, final_achieved, desired, threshold: float = 
     a0, a, d = _np(start_achieved), _np(final_achieved), _np(desired)
     if not (a0.shape == a.shape == d.shape) or a.ndim != 3 or a.shape[-1] < 2:
         raise ValueError(f"start {a0.shape}, final {a.shape} and desired {d.shape} must all be [E, K, 2] positions")
-    moved = np.linalg.norm(a[..., :2] - a0[..., :2], axis=-1) > threshold
+    moved = goal_distance(a, a0) > threshold
     closer = object_distances(a, d) < object_distances(a0, d) - threshold
     out = {"moved_objects": float(moved.mean()), "closer_objects": float(closer.mean())}
     if a.shape[1] > 1:

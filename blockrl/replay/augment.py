@@ -7,8 +7,8 @@ their tags in another order, the same order in the state, the next state and the
 task: the Eq. 11 reward and success, which only pair each object with its own goal, do not change.
 
 Why: a policy trained where one tag never varied has never trained the weights of the others. Measured on the
-2-object task warm-started from a run whose second object was hidden (README > RL that learns), the EIT actor kept
-pushing object 1 and its input gradient for object 2 fell to a tenth of object 1's. Permuting the tags in every
+2-object task warm-started from a 1-object run whose second object was hidden (``encoder.visible_objects=1``), the
+EIT actor kept pushing object 1 and its input gradient for object 2 fell to a tenth of object 1's. Permuting the tags in every
 replay sample makes each tag play every object's role, so no object's input can stay untrained.
 """
 from __future__ import annotations

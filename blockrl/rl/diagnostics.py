@@ -24,7 +24,7 @@ corner and never touches anything again. These numbers show which of the two is 
   collected states with object ``i``'s goal moved onto the object, so that it is done and the pusher goes for
   another one; the cosine (xy) of the actor's action with the pusher's, and the critic's ``q_gap`` there. A policy
   warm-started from a 1-object run pushed object 1 and stood still once object 1 was done, while its critic
-  preferred heading for object 2 (README > RL that learns): these columns show that switch, or its absence.
+  preferred heading for object 2: these columns show that switch, or its absence.
 
 The critic's TD error (``critic/td_error``, mean |Q - target| over the iteration's updates) is logged by the
 trainer from ``TD3Loss.value_loss``.
@@ -39,8 +39,9 @@ MOVED_M = 0.02
 
 def moved_share(data: TensorDictBase, moved_m: float = MOVED_M) -> float:
     """Share of the episodes in a collector batch ``[n_envs, T]`` that moved an object more than ``moved_m``
-    (xy, from the episode's first position); episodes are cut at ``("next", "done")``."""
-    from blockrl.replay.her import moved_objects
+    (xy, from the episode's first position; :func:`blockrl.envs.task.moved_objects`, as the replay's
+    ``moved_fraction`` uses it); episodes are cut at ``("next", "done")``."""
+    from blockrl.envs.task import moved_objects
 
     start = data.get("achieved_goal")
     after = data.get(("next", "achieved_goal"))
@@ -183,8 +184,8 @@ def critic_nuisance(loss, obs: TensorDictBase, object_slot: int, to_slot_xy, fro
     mean over states of Q's std over those relocations (``q_std_relocated``) beside its std over random actions
     (``q_std_actions``) and over the states (``q_std_states``), and the cosine between ``dQ/da`` at the moved
     and the original place (``grad_cos_mean``, ``grad_cos_median``). A critic that has learned the object does
-    not matter there has ``q_std_relocated`` near 0 and cosines near 1; the flat MLP critic beside a distractor
-    read 5.5 against 0.87 over actions (README > RL that learns).
+    not matter there has ``q_std_relocated`` near 0 and cosines near 1; the flat MLP critic of a 2-object state run
+    beside a distractor read 5.5 against 0.87 over actions.
     """
     layout = loss.actor_network.module.layout
     agent, others = layout.agent[0], [o for o in layout.objects if o != object_slot]
