@@ -50,7 +50,7 @@ def hydra_main(config_name: str, fn: Callable[[Any], Any] | str, tool: str | Non
     """
     tool = tool or config_name
     prog = f"blockrl-{tool}"
-    preflight: dict[str, Any] = {}
+    preflight: dict[str, Any] = {}  # the pre-flight's findings for the job: out and the names it held before
 
     def task(cfg):
         with report_user_errors(prog, _debug(cfg.get("debug"))):
@@ -60,7 +60,7 @@ def hydra_main(config_name: str, fn: Callable[[Any], Any] | str, tool: str | Non
 
                 validate(cfg, tool)
                 preflight.update(_guard(cfg, tool, keep=_hydra_files(cfg, tool)))
-            return _run_tool(_resolve(fn), cfg, tool, preflight.pop("out"), preflight.pop("existed"))
+            return _run_tool(_resolve(fn), cfg, tool, preflight.pop("out"), preflight.pop("before"))
 
     task.__module__ = f"blockrl.cli.{tool}"  # Hydra names the job (and its <tool>.log) after this module
 
@@ -79,6 +79,7 @@ def hydra_main(config_name: str, fn: Callable[[Any], Any] | str, tool: str | Non
         hydra.main(config_path=str(CONF), config_name=config_name, version_base="1.3")(task)()
 
     main.__doc__ = f"The {prog} console command."
+    main.job = fn  # what a light entry point below runs
     return main
 
 
@@ -101,10 +102,13 @@ def report_user_errors(prog: str, debug: bool = False):
 
 
 def _resolve(fn: Callable[[Any], Any] | str) -> Callable[[Any], Any]:
-    if callable(fn):
-        return fn
-    module, _, name = fn.partition(":")
-    return getattr(importlib.import_module(module), name)
+    """``fn`` itself, or the function ``"module:name"`` names; a ``hydra_main`` command stands for its job."""
+    if isinstance(fn, str):
+        module, _, name = fn.partition(":")
+        fn = getattr(importlib.import_module(module), name)
+    while hasattr(fn, "job"):
+        fn = _resolve(fn.job)
+    return fn
 
 
 # ----------------------------------------------------------------------------------- before Hydra runs the job
@@ -201,11 +205,15 @@ def _guard(cfg, tool: str, keep: tuple[str, ...] = ()) -> dict[str, Any]:
         path = _out_path(out)
         if path.is_dir():
             remove_stale_tmp(path)
-        return {"out": path, "existed": path.exists()}
+        return {"out": path, "before": _names(path)}
     resume, overwrite = bool(cfg.get("resume", False)), bool(cfg.get("overwrite", False))
-    path, existed = guard_out(out, tool, resume=resume, overwrite=overwrite, resume_file=RESUME_FILE.get(tool),
-                              keep=keep)
-    return {"out": path, "existed": existed}
+    path, _ = guard_out(out, tool, resume=resume, overwrite=overwrite, resume_file=RESUME_FILE.get(tool), keep=keep)
+    return {"out": path, "before": _names(path)}
+
+
+def _names(path: Path) -> frozenset | None:
+    """The names in folder ``path`` now; ``None`` when it does not exist."""
+    return frozenset(p.name for p in path.iterdir()) if path.is_dir() else None
 
 
 def _hydra_files(cfg, tool: str) -> tuple[str, ...]:
@@ -235,21 +243,54 @@ def _quiet_libraries() -> None:
 STARTUP_FILES = (".hydra", "wandb")  # written at start-up, before the tool has produced anything
 
 
-def _run_tool(fn: Callable[[Any], Any], cfg, tool: str, path: Path, existed: bool) -> Any:
-    """Mark ``path`` as a run of ``tool`` and run ``fn``; if it fails having written nothing, undo the start."""
-    from blockrl.utils.io import MARKER, write_marker
+def _run_tool(fn: Callable[[Any], Any], cfg, tool: str, path: Path, before: frozenset | None) -> Any:
+    """Mark ``path`` as a run of ``tool`` and run ``fn``; if it fails having written nothing but start-up files,
+    undo the start: remove the folder it created, or the start-up files it added to an existing folder.
+    ``before``: the names the folder held before this command (``None``: it did not exist)."""
+    from blockrl.utils.io import write_marker
 
     path.mkdir(parents=True, exist_ok=True)
-    had_marker = (path / MARKER).exists()
     if tool not in SELF_GUARDED:
         write_marker(path, tool)
     try:
         return fn(cfg)
     except BaseException:
-        startup = {*STARTUP_FILES, f"{tool}.log", MARKER}
-        if path.is_dir() and {p.name for p in path.iterdir()} <= startup:
-            if not existed:
-                shutil.rmtree(path, ignore_errors=True)
-            elif not had_marker:
-                (path / MARKER).unlink(missing_ok=True)
+        _undo_start(path, tool, before)
         raise
+
+
+def _undo_start(path: Path, tool: str, before: frozenset | None) -> None:
+    from blockrl.utils.io import MARKER
+
+    if not path.is_dir():
+        return
+    new = {p.name for p in path.iterdir()} - (before or frozenset())
+    if not new <= {*STARTUP_FILES, f"{tool}.log", MARKER}:
+        return  # the tool wrote something: keep it all
+    if before is None:
+        shutil.rmtree(path, ignore_errors=True)
+        return
+    for name in new:
+        p = path / name
+        shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+
+
+# Light console entry points: each imports its tool's module only once the command line is accepted, so
+# ``--help`` and refused input answer without importing torch (pyproject: blockrl-train = "blockrl.utils.cli:train").
+# Each needs blockrl/cli/<tool>.py to define ``main = hydra_main("<tool>", <its job function>)``.
+train = hydra_main("train", "blockrl.cli.train:main")
+eval = hydra_main("eval", "blockrl.cli.eval:main")  # noqa: A001 - the command's name
+pretrain = hydra_main("pretrain", "blockrl.cli.pretrain:main")
+analyze = hydra_main("analyze", "blockrl.cli.analyze:main")
+generate = hydra_main("generate", "blockrl.cli.generate:main")
+render = hydra_main("render", "blockrl.cli.render:main")
+report = hydra_main("report", "blockrl.cli.report:main")
+quickstart = hydra_main("quickstart", "blockrl.cli.quickstart:main")
+COMMANDS = {"train": train, "eval": eval, "pretrain": pretrain, "analyze": analyze, "generate": generate,
+            "render": render, "report": report, "quickstart": quickstart}
+
+if __name__ == "__main__":  # python -m blockrl.utils.cli <tool> key=value ...
+    if len(sys.argv) < 2 or sys.argv[1] not in COMMANDS:
+        raise SystemExit(f"usage: python -m blockrl.utils.cli {{{','.join(COMMANDS)}}} key=value ...")
+    command = COMMANDS[sys.argv.pop(1)]
+    command()

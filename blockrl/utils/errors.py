@@ -29,7 +29,7 @@ class MissingCheckpointError(CheckpointError, FileNotFoundError):
     """The checkpoint file does not exist."""
 
 
-class OutputError(UserError):
+class OutputError(UserError, ValueError):
     """The output folder cannot be used as asked (it holds a run, it is a file, there is nothing to resume)."""
 
 
