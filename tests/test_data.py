@@ -93,14 +93,17 @@ def test_clevr_dataset_content(clevr_ref):
     assert manifest["status"] == "complete" and manifest["generator_version"] == GENERATOR_VERSION
     assert manifest["counts"] == {"train": 7, "test": 3}
     assert manifest["vocabulary"]["factor_names"] == list(A.CLEVR_FACTOR_NAMES)
-    assert set(manifest["checksums"]["train"]) == set(td.keys())
+    assert manifest["chunk_size"] == 4 and manifest["checksum_algorithm"] == "crc32"
+    assert set(manifest["chunk_checksums"]["train"]) == set(td.keys())
+    assert [len(v) for v in manifest["chunk_checksums"]["train"].values()] == [2] * len(td.keys())  # 7 scenes / 4
     assert manifest["config"]["dataset"]["radius"] == [0.9, 1.1]  # defaults are recorded too
 
 
 def test_deterministic_across_worker_counts_and_chunks(clevr_ref, tmp_path):
     generate_dataset(CLEVR, tmp_path / "w2", seed=3, workers=2, chunk_size=3, progress=False)
     _assert_identical(clevr_ref, tmp_path / "w2")
-    assert read_manifest(clevr_ref)["checksums"] == read_manifest(tmp_path / "w2")["checksums"]
+    generate_dataset(CLEVR, tmp_path / "w2c4", seed=3, workers=2, chunk_size=4, progress=False)
+    assert read_manifest(clevr_ref)["chunk_checksums"] == read_manifest(tmp_path / "w2c4")["chunk_checksums"]
     generate_dataset(CLEVR, tmp_path / "s4", seed=4, workers=1, progress=False)
     assert not torch.equal(load_dataset(clevr_ref)["pixels"], load_dataset(tmp_path / "s4")["pixels"])
 
@@ -136,7 +139,8 @@ def test_resume_after_crash_never_exposes_partial_scenes(clevr_ref, tmp_path, mo
     with pytest.raises(KeyboardInterrupt):
         generate_dataset(CLEVR, root, seed=3, chunk_size=2, progress=False)
     progress = json.loads((root / "progress.json").read_text())
-    assert progress == {"train": 4, "test": 0}  # the chunk in flight (scenes 4, 5) is not committed
+    assert (progress["train"], progress["test"]) == (4, 0)  # the chunk in flight (scenes 4, 5) is not committed
+    assert [c is not None for c in progress["chunk_checksums"]["train"]["pixels"]] == [True, True, False, False]
     assert load_dataset(root, "train", allow_partial=True).batch_size == torch.Size([4])
     monkeypatch.setattr(clevr_mod.Clevr3DGenerator, "sample", original)
     generate_dataset(CLEVR, root, seed=3, chunk_size=2, progress=False)
@@ -197,12 +201,12 @@ def test_manifest_validation_errors(clevr_ref, tmp_path):
 
     r = _copy(clevr_ref, tmp_path / "shape")
     _edit_manifest(r, lambda m: m["keys"]["pixels"].update(shape=[3, 32, 32, 3]))
-    with pytest.raises(DatasetError, match=r"'pixels'.*shape"):
-        load_dataset(r)
+    with pytest.raises(DatasetError, match=r"pixels\.memmap has 6,912 bytes.*\[3, 32, 32, 3\].*need 27,648"):
+        load_dataset(r, "test")
 
     r = _copy(clevr_ref, tmp_path / "dtype")
     _edit_manifest(r, lambda m: m["keys"]["segmentation"].update(dtype="int64"))
-    with pytest.raises(DatasetError, match=r"'segmentation'.*dtype"):
+    with pytest.raises(DatasetError, match=r"segmentation\.memmap has 5,376 bytes.* 8-byte items need 43,008 \(truncated\)"):
         load_dataset(r)
 
     r = _copy(clevr_ref, tmp_path / "missing_key")
@@ -221,9 +225,9 @@ def test_manifest_validation_errors(clevr_ref, tmp_path):
         b = f.read(1)
         f.seek(100)
         f.write(bytes([(b[0] + 1) % 256]))
-    load_dataset(r)  # structure is fine...
-    with pytest.raises(DatasetError, match=r"'pixels' fails its checksum"):
-        load_dataset(r, verify=True)  # ...but the bytes changed
+    load_dataset(r, verify=False)  # the structure is fine...
+    with pytest.raises(DatasetError, match=r"pixels\.memmap: scenes 0-3 \(chunk 0\) fails its crc32 checksum"):
+        load_dataset(r)  # ...but the bytes changed
 
     r = _copy(clevr_ref, tmp_path / "no_part")
     import shutil

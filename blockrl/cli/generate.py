@@ -4,7 +4,8 @@
     blockrl-generate dataset=clevr3d scale=small workers=2 out=data/clevr3d-small
 
 Deterministic for a seed, resumable (rerun the same command), refuses a directory holding another config
-unless ``overwrite=true``. Writes ``out/metrics.json`` (counts, timing, bytes per scene), ``out/preview.png`` and
+unless ``overwrite=true``. Rerunning it on a finished dataset checks every chunk's checksum and regenerates
+exactly the damaged chunks (truncated or corrupted files), byte-identically, and says which. Writes ``out/metrics.json`` (counts, timing, bytes per scene), ``out/preview.png`` and
 ``out/generate.csv`` (one row per committed chunk; also wandb, offline, with ``wandb=true``).
 """
 from __future__ import annotations
@@ -32,7 +33,7 @@ def run(cfg: DictConfig) -> dict:
         logger.close()
     metrics["scale"] = OmegaConf.select(cfg, "scale.name")
     if metrics["complete"] and cfg.preview:
-        td = load_dataset(out, "train")
+        td = load_dataset(out, "train", verify=False)  # its checksums were just computed or checked
         path = save_preview(td, out / "preview.png", num_scenes=int(cfg.preview_scenes),
                             title=f"{metrics['dataset']} ({metrics['scale']}), train scenes 0..")
         metrics["preview"] = str(path)
@@ -43,9 +44,34 @@ def run(cfg: DictConfig) -> dict:
 @hydra.main(config_path="../conf", config_name="generate", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     metrics = run(cfg)
-    done = "complete" if metrics["complete"] else f"partial {metrics['committed']} (rerun to resume)"
-    print(f"[blockrl-generate] {metrics['dataset']} -> {metrics['out']}: {done}, "
-          f"{metrics['generated_this_run']} scenes in {metrics['seconds']:.1f}s")
+    print(summary(metrics))
+
+
+def _chunks(chunks: list[dict]) -> str:
+    return ", ".join(f"{c['part']} scenes {c['scenes'][0]}-{c['scenes'][1] - 1} ({'/'.join(c['keys'])})"
+                     for c in chunks)
+
+
+def summary(metrics: dict) -> str:
+    """The one-line report: state, scenes rendered, and any repaired or still damaged chunks."""
+    if metrics["complete"]:
+        done = "complete"
+    elif metrics.get("unrepaired_chunks"):
+        done = "damaged"
+    else:
+        done = f"partial {metrics['committed']} (rerun to resume)"
+    line = (f"[blockrl-generate] {metrics['dataset']} -> {metrics['out']}: {done}, "
+            f"{metrics['generated_this_run']} scenes in {metrics['seconds']:.1f}s")
+    repaired, left = metrics.get("repaired_chunks", []), metrics.get("unrepaired_chunks", [])
+    if repaired:
+        line += f"; repaired {len(repaired)} damaged chunk(s): {_chunks(repaired)}"
+    if left:
+        line += f"; {len(left)} damaged chunk(s) still to repair (rerun): {_chunks(left)}"
+    if metrics.get("resized_files"):
+        line += f"; fixed the size of {len(metrics['resized_files'])} file(s)"
+    if metrics.get("checksums_added"):
+        line += "; added per-chunk checksums"
+    return line
 
 
 if __name__ == "__main__":

@@ -4,7 +4,8 @@
 (``blockrl.data.clevr3d.Clevr3DGenerator``, ``blockrl.data.franka3d.Franka3DGenerator`` or a user class with
 the same methods: ``counts() keys() vocabulary() sample(rng) close()`` and a ``name``), then renders every
 uncommitted scene of every part. Scene ``(part, i)`` always draws from ``scene_rng(seed, part, i)``, so the
-arrays are byte-identical for any worker count and across interrupted-and-resumed runs.
+arrays are byte-identical for any worker count and across interrupted-and-resumed runs, and a damaged chunk
+(found by its checksum, :mod:`blockrl.data.integrity`) is regenerated exactly as it was.
 
 Workers are ``spawn`` processes (fork would copy GL state); each builds its own scene once. Importing this
 module imports ``blockrl`` first, which sets ``MUJOCO_GL`` and imports tensordict before any GL context.
@@ -19,6 +20,7 @@ from typing import Mapping
 import numpy as np
 
 from blockrl.data.sampling import scene_rng
+from blockrl.data.integrity import describe
 from blockrl.data.storage import PARTS, DatasetError, DatasetWriter, generation_lock
 
 
@@ -110,9 +112,13 @@ def generate_dataset(
     progress: bool = True,
     log=None,
 ) -> dict:
-    """Generate (or resume) the dataset ``dataset_cfg`` into ``out``; returns counts and timing.
+    """Generate, resume or repair the dataset ``dataset_cfg`` in ``out``; returns counts, repairs and timing.
 
-    ``max_scenes`` stops after committing that many new scenes (a time-sliced job; rerun to continue).
+    Scenes are committed in chunks of ``chunk_size`` (a resumed dataset keeps the chunk size it was started
+    with: it is the grid of its checksums). Rerunning on an existing dataset first checks every committed chunk
+    and regenerates exactly the damaged ones (``repaired_chunks``: part, chunk, scenes ``[start, end)``, keys),
+    byte-identically; healthy chunks are not rewritten. ``max_scenes`` stops after rendering that many scenes
+    (repairs first; a time-sliced job; rerun to continue).
     ``log(metrics, step)`` (e.g. ``RunLogger.log``) is called after every committed chunk. Holds the
     directory's generation lock (:func:`blockrl.data.storage.generation_lock`) while it writes.
     """
@@ -123,20 +129,32 @@ def generate_dataset(
         return _generate(cfg, out, seed, workers, chunk_size, overwrite, max_scenes, progress, log)
 
 
-def _generate(cfg, out, seed, workers, chunk_size, overwrite, max_scenes, progress, log) -> dict:
-    from tqdm.auto import tqdm
-
-    generator = build_generator(cfg)
-    keys, counts = generator.keys(), generator.counts()
-    manifest = {"dataset": generator.name, "config": {"dataset": cfg, "seed": int(seed)},
-                "vocabulary": generator.vocabulary()}
-    writer = DatasetWriter(out, manifest, counts, keys, overwrite=overwrite)
-    tasks = [(p, i) for p in PARTS for i in range(writer.committed(p), counts[p])]
+def _tasks(writer: DatasetWriter, counts: Mapping[str, int], max_scenes) -> tuple[list, list[dict]]:
+    """Scenes to render, ``(part, index)`` in order: each part's damaged chunks, then its uncommitted scenes."""
+    repairs = describe(writer.damaged)
+    tasks = []
+    for p in PARTS:
+        for r in repairs:
+            if r["part"] == p:
+                tasks += [(p, i) for i in range(*r["scenes"])]
+        tasks += [(p, i) for i in range(writer.committed(p), counts[p])]
     if max_scenes is not None:
         tasks = tasks[: max(0, int(max_scenes))]
+    return tasks, repairs
+
+
+def _render(generator, writer, tasks, keys, cfg, seed, workers, out, progress, log, start) -> float | None:
+    """Render ``tasks`` (in worker processes if ``workers > 1``) and commit them chunk by chunk on the grid.
+
+    A chunk ends at a multiple of the writer's ``chunk_size``, at the first uncommitted scene, at a gap between
+    tasks and at the end of a part, so that a repair never mixes with new scenes. Returns the first scene's time.
+    """
+    from tqdm.auto import tqdm
+
+    counts = generator.counts()
+    committed = {p: writer.committed(p) for p in PARTS}
     total = sum(counts.values())
-    done_before = total - sum(1 for p in PARTS for _ in range(writer.committed(p), counts[p]))
-    start = time.perf_counter()
+    done_before = sum(committed.values())
     pool, first = None, None
     try:
         if workers > 1 and len(tasks) > 1:
@@ -151,24 +169,28 @@ def _generate(cfg, out, seed, workers, chunk_size, overwrite, max_scenes, progre
         done = 0
 
         def commit():
-            writer.write(buffer_part, buffer_start, buffer)
+            if buffer_start < committed[buffer_part]:
+                writer.rewrite(buffer_part, buffer_start, buffer)
+            else:
+                writer.write(buffer_part, buffer_start, buffer)
             if log is not None:
                 elapsed = time.perf_counter() - start
-                log({"part": buffer_part, "committed": buffer_start + len(buffer), "seconds": elapsed,
+                log({"part": buffer_part, "committed": writer.committed(buffer_part), "seconds": elapsed,
                      "scenes_per_s": done / elapsed}, done_before + done)
 
         for (part, index), scene in zip(tasks, results):
             if first is None:
                 first = time.perf_counter() - start  # worker start-up + the first scene
             _check_scene(scene, keys, part, index)
-            if buffer and (part != buffer_part or len(buffer) >= chunk_size):
+            if buffer and (part != buffer_part or index != buffer_start + len(buffer)
+                           or index % writer.chunk_size == 0 or index == committed[part]):
                 commit()
                 buffer = []
             if not buffer:
                 buffer_part, buffer_start = part, index
             buffer.append(scene)
             done += 1
-            bar.update(1)
+            bar.update(1 if index >= committed[part] else 0)
         if buffer:
             commit()
         bar.close()
@@ -176,20 +198,42 @@ def _generate(cfg, out, seed, workers, chunk_size, overwrite, max_scenes, progre
         if pool is not None:
             pool.terminate()
             pool.join()
+    return first
+
+
+def _generate(cfg, out, seed, workers, chunk_size, overwrite, max_scenes, progress, log) -> dict:
+    generator = build_generator(cfg)
+    try:
+        keys, counts = generator.keys(), generator.counts()
+        manifest = {"dataset": generator.name, "config": {"dataset": cfg, "seed": int(seed)},
+                    "vocabulary": generator.vocabulary()}
+        writer = DatasetWriter(out, manifest, counts, keys, overwrite=overwrite, chunk_size=chunk_size)
+        tasks, repairs = _tasks(writer, counts, max_scenes)
+        start = time.perf_counter()
+        first = _render(generator, writer, tasks, keys, cfg, seed, workers, out, progress, log, start)
+    finally:
         generator.close()
     seconds = time.perf_counter() - start
     complete = all(writer.committed(p) == counts[p] for p in PARTS)
     if complete and writer.manifest.get("status") != "complete":
         writer.finalize()
+    rendered = set(tasks)  # repairs lie below the committed counts, so these are exactly the repaired scenes
+    repaired = [r for r in repairs if all((r["part"], i) in rendered for i in range(*r["scenes"]))]
+    unrepaired = [r for r in repairs if r not in repaired]
     bytes_per_scene = int(sum(int(np.prod(s)) * _itemsize(d) for s, d in keys.values()))
     return {
         "dataset": generator.name,
         "out": str(Path(out).resolve()),
         "counts": counts,
         "committed": {p: writer.committed(p) for p in PARTS},
-        "complete": complete,
+        "complete": complete and not unrepaired,  # every scene committed and intact
         "resumed": writer.resumed,
         "generated_this_run": len(tasks),
+        "repaired_chunks": repaired,
+        "unrepaired_chunks": unrepaired,
+        "resized_files": [[str(path), size] for path, size in writer.resized],
+        "checksums_added": writer.upgraded,
+        "chunk_size": writer.chunk_size,
         "seconds": seconds,
         "scenes_per_s": len(tasks) / seconds if tasks and seconds > 0 else None,
         "first_scene_seconds": first,

@@ -67,6 +67,9 @@ class MultiViewDataset(Dataset):
             target views instead of from all pixels; scenes without a visible object draw them uniformly. Not in
             the paper, 0 by default: small objects cover about 1% of a franka3d view at 64x64, so uniform rays
             give them almost no reconstruction gradient.
+        verify: check every chunk's checksum when the dataset is first opened (in this process; DataLoader
+            workers, which reopen it, check only the file sizes). A damaged dataset raises
+            :class:`blockrl.data.DatasetError` instead of training on it.
     """
 
     def __init__(
@@ -83,10 +86,12 @@ class MultiViewDataset(Dataset):
         camera_set: str = "random",
         allow_partial: bool = False,
         object_ray_fraction: float = 0.0,
+        verify: bool = True,
     ) -> None:
         if camera_set not in CAMERA_SETS:
             raise ValueError(f"camera_set={camera_set!r}; allowed values are {list(CAMERA_SETS)}")
         self.root, self.part, self.allow_partial = root, part, allow_partial
+        self._verify = bool(verify)
         prefix = "" if camera_set == "random" else "fixed_"
         self._keys = {
             "pixels": f"{prefix}pixels", "segmentation": f"{prefix}segmentation",
@@ -130,10 +135,9 @@ class MultiViewDataset(Dataset):
     def _open(self) -> TensorDict:
         td = getattr(self, "_td", None)
         if td is None:  # opened lazily per process: DataLoader workers map the files themselves
-            td = load_dataset(self.root, self.part, allow_partial=self.allow_partial, required_keys=())
-            # plain-tensor views of the memmaps: same pages, without MemoryMappedTensor's per-index overhead
-            td = TensorDict({k: td.get(k).as_subclass(torch.Tensor) for k in td.keys()}, batch_size=td.batch_size)
-            self._td = td
+            td = load_dataset(self.root, self.part, allow_partial=self.allow_partial, verify=self._verify,
+                              required_keys=())
+            self._td, self._verify = td, False  # verified once: a reopening (DataLoader worker) checks sizes only
         return td
 
     def __getstate__(self):
