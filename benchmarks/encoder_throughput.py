@@ -48,7 +48,7 @@ def _rss_mb() -> float:
 def _batch(b, v, hw, r, seed=0):
     """A loader-format batch with random hemisphere cameras per scene (as in training)."""
     from blockrl.data.rays import get_rays
-    from blockrl.encoders.synthetic import SyntheticScenes
+    from blockrl.data.synthetic import SyntheticScenes
 
     g = torch.Generator().manual_seed(seed)
     data = SyntheticScenes(num_scenes=b, num_views=v + 1, size=hw, num_objects=3, seed=seed)
@@ -223,7 +223,7 @@ def mixer_bench(reps: int) -> dict:
 
 
 def gru_bench(reps: int) -> dict:
-    from blockrl.encoders.baselines import MaskedDenseBlockGRU
+    from masked_block_gru import MaskedDenseBlockGRU  # benchmarks/, beside this script
     from blockrl.encoders.block_slot import GroupGRU
 
     res = {}

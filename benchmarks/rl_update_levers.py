@@ -28,7 +28,7 @@ import torch
 import torch.nn.functional as F
 
 import blockrl.policies.common as policy_common
-from blockrl.policies.bench import SCALES
+from policy_bench import SCALES  # benchmarks/, beside this script
 from blockrl.cli.pretrain import cpu_has_fast_bf16
 from blockrl.utils.machine import machine_info
 

@@ -10,10 +10,10 @@ from hydra.utils import instantiate
 
 import blockrl
 from blockrl.encoders import SceneModel, SlotLayout, build_scene_model, load_scene_model
-from blockrl.encoders.baselines import MaskedDenseBlockGRU
+from masked_block_gru import MaskedDenseBlockGRU  # benchmarks/ (on sys.path via tests/conftest.py)
 from blockrl.encoders.block_slot import BlockSlotUpdate, GroupGRU
 from blockrl.encoders.decoder import MixtureDecoder, build_decoder, mix_broadcast, mix_einsum
-from blockrl.encoders.synthetic import SyntheticScenes
+from blockrl.data.synthetic import SyntheticScenes
 from pathlib import Path
 
 CONF = str(Path(blockrl.__file__).parent / "conf")

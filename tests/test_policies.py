@@ -22,8 +22,8 @@ from blockrl.policies import (
     match_goal_objects,
     matching_cost,
 )
-from blockrl.policies.bench import make_td3_loss, random_batch
 from blockrl.policies.matching import assign_bruteforce, assign_scipy
+from policy_bench import make_td3_loss, random_batch  # benchmarks/ (on sys.path via tests/conftest.py)
 
 torch.set_num_threads(1)
 os.environ.setdefault("RL_WARNINGS", "False")
@@ -209,7 +209,7 @@ def test_bt_action_encoder_options():
 
 
 def test_bt_critic_option_builds_eit_critic_and_keeps_bt_actor():
-    """policy.critic=eit: EIT's critic beside the BT actor (an actor-or-critic ablation, README); bt is the paper's."""
+    """policy.critic=eit: EIT's critic beside the BT actor (an actor-or-critic ablation); bt is the paper's."""
     f = get_policy("bt", critic="eit", **SMALL)
     actor, critic = f.make_actor(LAYOUT).module, f.make_critic(LAYOUT).module
     assert type(actor).__name__ == "BTNet" and type(critic).__name__ == "EITNet"
@@ -491,3 +491,25 @@ def test_written_out_attention_matches_sdpa_values_and_gradients(num_keys, monke
     assert torch.allclose(torch.func.vmap(attn)(x, c), y, atol=1e-5)  # TD3Loss vmaps the twin critics
     monkeypatch.setattr(common, "SMALL_ATTENTION_KEYS", 0)  # every size through SDPA
     assert torch.allclose(attn(x, c), y, atol=1e-5)
+
+
+def test_policy_bench_sizes_are_the_hydra_configs():
+    """benchmarks/policy_bench.py reads its policy sizes from conf/scale/*.yaml through the composed config."""
+    from pathlib import Path
+
+    import yaml
+    from policy_bench import ATTENTION_SIZES, SCALES, policy_config
+
+    import blockrl
+
+    conf = Path(blockrl.__file__).resolve().parent / "conf" / "scale"
+    assert list(SCALES) == sorted(p.stem for p in conf.glob("*.yaml"))
+    paper = yaml.safe_load((conf / "paper.yaml").read_text())["policy"]
+    assert SCALES["paper"] == {k: paper[k] for k in ATTENTION_SIZES} == dict(embed_dim=64, num_heads=8,
+                                                                           mlp_hidden=256, head_layers=3)
+    assert SCALES["cpu"] == SCALES["small"]  # scale=cpu takes scale=small's policy sizes
+    mlp = policy_config("mlp", "small")
+    assert mlp["_target_"] == "blockrl.policies.MLPPolicy" and mlp["mlp_hidden"] == 256  # flat_mlp_hidden
+    assert get_policy(policy_config("bt", "tiny")).embed_dim == 32
+    with pytest.raises(KeyError):
+        SCALES["huge"]

@@ -14,7 +14,7 @@ from hydra import compose, initialize_config_dir
 import blockrl
 from blockrl.encoders import load_scene_model
 from blockrl.encoders.scene_model import SceneModel
-from blockrl.encoders.synthetic import SyntheticScenes
+from blockrl.data.synthetic import SyntheticScenes
 from blockrl.cli import pretrain
 from blockrl.utils.io import load_checkpoint
 

@@ -55,7 +55,7 @@ class StepData:
         self.cfg, self.rank, self.world = cfg, rank, world
         self.vi, self.rays, self.bs = int(cfg.num_input_views), int(cfg.rays_per_scene), int(cfg.batch_size)
         if str(cfg.data) == "synthetic":
-            from blockrl.encoders.synthetic import SyntheticScenes
+            from blockrl.data.synthetic import SyntheticScenes
 
             s = cfg.synthetic
             kw = dict(num_views=s.num_views, size=s.size, num_objects=s.num_objects, agent=s.agent)

@@ -1,10 +1,10 @@
-"""Naive reference variants kept for benchmarks and equivalence tests (not used by the models).
+"""SysBinder's way of a per-block GRU, the naive reference for ``encoder_throughput.py``'s ``block_gru`` timing and
+for the equivalence test of :class:`~blockrl.encoders.block_slot.GroupGRU` (not used by the models).
 
-- :class:`MaskedDenseBlockGRU`: SysBinder's way of a per-block GRU: one dense ``D x D`` GRU whose weights are
-  multiplied by a block-diagonal mask on every call (M times the FLOPs and a mask multiply per step).
-  :meth:`from_group` copies a :class:`~blockrl.encoders.block_slot.GroupGRU` into it, so tests can check both
-  compute the same function.
-- :func:`blockrl.encoders.decoder.mix_broadcast` is the naive Slot Mixer mix (``[B,R,N,D]`` broadcast).
+:class:`MaskedDenseBlockGRU` is one dense ``D x D`` GRU whose weights are multiplied by a block-diagonal mask on
+every call (M times the FLOPs and a mask multiply per step); :meth:`MaskedDenseBlockGRU.from_group` copies a
+``GroupGRU`` into it, so a test can check that both compute the same function. The naive Slot Mixer mix is
+:func:`blockrl.encoders.decoder.mix_broadcast`.
 """
 from __future__ import annotations
 
@@ -13,9 +13,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from blockrl.encoders.block_slot import GroupGRU
-from blockrl.encoders.decoder import mix_broadcast, mix_einsum
 
-__all__ = ["MaskedDenseBlockGRU", "mix_broadcast", "mix_einsum"]
+__all__ = ["MaskedDenseBlockGRU"]
 
 
 class MaskedDenseBlockGRU(nn.Module):

@@ -1,15 +1,22 @@
-"""Micro-benchmark: TD3 gradient updates per second for a policy's actor + twin critic (not a test).
+"""Micro-benchmark: TD3 gradient updates per second for a policy's actor + twin critic; prints ONE JSON object.
+
+    .venv/bin/python benchmarks/policy_bench.py --policies eit,bt,mlp --scale paper
 
 One *update* = a critic step (TD3Loss.value_loss on both twins, backward, Adam step, soft target update) plus an
 actor step (actor_loss, backward, Adam) every ``policy_delay`` updates, on a random batch of latents, i.e. what
-``blockrl-train`` does per gradient step. Called by ``benchmarks/rl_throughput.py``.
+``blockrl-train`` does per gradient step. Policy sizes are the Hydra config's (``conf/policy/<name>.yaml`` at
+``scale=<scale>``, :func:`policy_config`); :data:`SCALES` maps each scale to the attention policies' sizes.
 """
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator, Mapping
+from pathlib import Path
 
 import torch
 from tensordict import TensorDict
+
+import blockrl
 
 from blockrl.encoders.layout import SlotLayout
 from blockrl.policies.common import ACTION_KEY, GOAL_SLOTS_KEY, SLOTS_KEY
@@ -17,7 +24,8 @@ from blockrl.policies.factory import get_policy
 
 
 def random_batch(layout: SlotLayout, batch_size: int, action_dim: int = 3, device="cpu") -> TensorDict:
-    """A TD3 training batch of random latents with the DESIGN.md > RL keys (and ``next`` entries)."""
+    """A TD3 training batch of random latents: ``slots``, ``goal_slots`` ``[B, N, D]``, ``action`` ``[B, 3]`` and
+    ``next`` (``slots``, ``goal_slots``, ``reward``, ``done``, ``terminated``), the keys the TD3 loss reads."""
     n, d = layout.num_slots, layout.slot_dim
     g = torch.randn(batch_size, n, d, device=device)
 
@@ -138,15 +146,43 @@ def _load_avg() -> float | None:
         return None
 
 
-SCALES = {  # conf/scale/*.yaml policy sections
-    "tiny": dict(embed_dim=32, num_heads=4, mlp_hidden=64, head_layers=2),
-    "small": dict(embed_dim=64, num_heads=4, mlp_hidden=128, head_layers=3),
-    "paper": dict(embed_dim=64, num_heads=8, mlp_hidden=256, head_layers=3),
-}
+CONF = Path(blockrl.__file__).resolve().parent / "conf"
+#: the size options of the attention policies (EIT, BT) in ``conf/scale/*.yaml``'s ``policy`` section
+ATTENTION_SIZES = ("embed_dim", "num_heads", "mlp_hidden", "head_layers")
+
+
+def policy_config(policy: str, scale: str) -> dict:
+    """``conf/policy/<policy>.yaml`` as ``blockrl-train policy=<policy> scale=<scale>`` composes it (resolved,
+    ``_target_`` included: :func:`~blockrl.policies.factory.get_policy` instantiates it)."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    with initialize_config_dir(str(CONF), version_base="1.3"):
+        cfg = compose("train", overrides=[f"policy={policy}", f"scale={scale}"])
+    return OmegaConf.to_container(cfg.policy, resolve=True)
+
+
+class _ScaleSizes(Mapping):
+    """``SCALES[scale]``: the attention policies' sizes at that scale, read from the Hydra config on access."""
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(sorted(p.stem for p in (CONF / "scale").glob("*.yaml")))
+
+    def __len__(self) -> int:
+        return len(list(iter(self)))
+
+    def __getitem__(self, scale: str) -> dict:
+        if scale not in list(self):
+            raise KeyError(scale)
+        cfg = policy_config("eit", scale)
+        return {k: cfg[k] for k in ATTENTION_SIZES}
+
+
+SCALES: Mapping[str, dict] = _ScaleSizes()
 
 
 def main(argv=None) -> None:
-    """``python -m blockrl.policies.bench --policies eit,bt --scale paper``: prints one JSON object."""
+    """``benchmarks/policy_bench.py --policies eit,bt --scale paper``: prints one JSON object."""
     import argparse
     import json
     import warnings
@@ -172,10 +208,10 @@ def main(argv=None) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for name in args.policies.split(","):
-            kw = SCALES[args.scale] if name != "mlp" else {"mlp_hidden": SCALES[args.scale]["mlp_hidden"]}
+            cfg = policy_config(name, args.scale)
             for dv in modes:
-                r = update_throughput(name, layout, args.batch_size, args.updates, deactivate_vmap=dv,
-                                      device=args.device, **kw)
+                r = update_throughput(cfg, layout, args.batch_size, args.updates, deactivate_vmap=dv,
+                                      device=args.device)
                 results.append(r)
     print(json.dumps({"benchmark": "policy_update_throughput", "scale": args.scale, "results": results}))
 
