@@ -2,7 +2,8 @@
 
     .venv/bin/python benchmarks/critic_nuisance.py --run runs/rl-state2-move1 --object 2
 
-For ``encoder=state`` runs with 2+ objects (the distractor probes of README > RL that learns): ``--states``
+For ``encoder=state`` runs with 2+ objects (e.g. ``env.num_objects=2 env.moving_objects=1``, a distractor beside the
+object to push): ``--states``
 replay states are drawn from the run's saved replay, and the object slot ``--object`` (1-based; state and goal
 together, so it stays at its goal) is moved to random places in the env's spawn region, at least
 ``--clearance`` metres from the tip and from every other object and goal. The JSON gives the mean over states of
