@@ -9,7 +9,9 @@ import pytest
 import torch
 
 from blockrl.encoders.layout import SlotLayout
-from blockrl.utils.io import atomic_write_json, load_checkpoint, prepare_out, save_checkpoint, write_metrics
+from blockrl.utils.errors import CheckpointError, OutputError, UserError
+from blockrl.utils.io import (atomic_write_bytes, atomic_write_json, guard_out, load_checkpoint, prepare_out,
+                              save_checkpoint, write_marker, write_metrics)
 from blockrl.utils.logging import RunLogger
 from blockrl.utils.machine import cpu_model, isa_flags, machine_info
 
@@ -19,6 +21,50 @@ def test_prepare_out_requires_a_folder(tmp_path):
         prepare_out("???")
     p = prepare_out(tmp_path / "a" / "b")
     assert p.is_dir()
+
+
+def test_prepare_out_refuses_a_file(tmp_path):
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(OutputError, match="is a file, not a folder"):
+        prepare_out(tmp_path / "f")
+    assert (tmp_path / "f").read_text() == "x"
+
+
+def _tree(folder):
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_guard_out_resume_overwrite_and_stale_temp_files(tmp_path):
+    new = tmp_path / "new"
+    assert guard_out(new, "train", resume_file="checkpoint.pt") == (new, False) and not new.exists()
+    with pytest.raises(OutputError, match="nothing to resume"):
+        guard_out(new, "train", resume=True, resume_file="checkpoint.pt")
+    run = tmp_path / "run"
+    run.mkdir()
+    write_marker(run, "train")
+    (run / "checkpoint.pt").write_bytes(b"ckpt")
+    (run / ".replay-000000000060.pt.k3j4h5g6.tmp").write_bytes(b"half")
+    before = _tree(run)
+    with pytest.raises(OutputError, match="holds a started blockrl-train run; pass resume=true"):
+        guard_out(run, "train", resume_file="checkpoint.pt")
+    with pytest.raises(OutputError, match="holds a blockrl-train run; blockrl-pretrain does not write"):
+        guard_out(run, "pretrain", overwrite=True, resume_file="checkpoint.pt")
+    assert _tree(run) == before  # refusals change nothing
+    guard_out(run, "train", resume=True, resume_file="checkpoint.pt")
+    assert sorted(_tree(run)) == [".blockrl-run", "checkpoint.pt"]  # only the stale temp file went
+    guard_out(run, "train", overwrite=True, resume_file="checkpoint.pt")
+    assert list(run.iterdir()) == []
+
+
+def test_atomic_writes_get_the_umask_permissions(tmp_path):
+    old = os.umask(0o027)
+    try:
+        atomic_write_bytes(tmp_path / "a.bin", b"x")
+        save_checkpoint(tmp_path / "c.pt", {"step": 1})
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.bin").stat().st_mode & 0o777 == 0o640
+    assert (tmp_path / "c.pt").stat().st_mode & 0o777 == 0o640
 
 
 def test_atomic_json_leaves_no_temp_files(tmp_path):
@@ -49,6 +95,23 @@ def test_checkpoint_round_trip_and_errors(tmp_path):
         load_checkpoint(tmp_path / "bad.pt")
 
 
+def test_a_file_that_is_not_a_checkpoint_is_one_user_error(tmp_path):
+    save_checkpoint(tmp_path / "good.pt", {"w": torch.zeros(1000)})
+    good = (tmp_path / "good.pt").read_bytes()
+    cases = {"random.pt": os.urandom(4096), "truncated.pt": good[: len(good) // 2],
+             "json.pt": json.dumps({"step": 1}).encode(), "empty.pt": b""}
+    for name, data in cases.items():
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(CheckpointError) as err:
+            load_checkpoint(tmp_path / name)
+        msg = str(err.value)
+        assert msg.startswith(f"{tmp_path / name} is not a blockrl checkpoint (") and "\n" not in msg, name
+        assert isinstance(err.value, UserError)
+    torch.save(torch.zeros(2), tmp_path / "tensor.pt")
+    with pytest.raises(CheckpointError, match=r"tensor.pt is not a blockrl checkpoint \(it holds a Tensor"):
+        load_checkpoint(tmp_path / "tensor.pt")
+
+
 def test_run_logger_csv_resume_and_new_columns(tmp_path):
     log = RunLogger(tmp_path, "train", use_wandb=False)
     log.log({"loss": torch.tensor(1.5)}, step=1)
@@ -73,6 +136,14 @@ def test_slot_layout_blocks_and_validation():
         SlotLayout(num_slots=3, slot_dim=8, objects=(1, 2))
     with pytest.raises(ValueError, match="position_blocks"):
         SlotLayout(num_slots=3, slot_dim=8, objects=(2,), position_blocks=(0,))
+
+
+def test_import_blockrl_is_light_and_triton_still_comes_before_mujoco():
+    code = ("import sys, blockrl, blockrl.config, blockrl.utils.cli, blockrl.utils.io; "
+            "print('torch' in sys.modules, 'tensordict' in sys.modules); import mujoco; "
+            "print('tensordict' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["False", "False", "True"]
 
 
 def test_import_sets_default_gl_and_keeps_user_choice():
