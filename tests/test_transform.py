@@ -196,3 +196,30 @@ def test_batched_envs_keep_goals_per_env_and_re_encode_on_partial_reset():
 def test_not_an_encoder_is_rejected():
     with pytest.raises(TypeError, match="not an encoder"):
         EncoderTransform(object())
+
+
+class PositionsOnly(torch.nn.Module):
+    """A user's state encoder (not StateEncoder): one slot per object holding its xyz, the agent slot the EE."""
+
+    def __init__(self, num_objects=2):
+        super().__init__()
+        self.layout = SlotLayout(num_objects + 2, 3, background=(0,), agent=(1,),
+                                 objects=tuple(range(2, num_objects + 2)))
+
+    def encode_state(self, object_pos, object_factors, ee_pos):
+        return torch.cat([torch.zeros_like(ee_pos)[..., None, :], ee_pos[..., None, :], object_pos], -2)
+
+    def encode_goal(self, desired_goal, object_factors, object_pos, goal_ee_pos=None):
+        goal = torch.cat([desired_goal, object_pos[..., 2:]], -1)
+        return torch.cat([torch.zeros_like(goal[..., :2, :]), goal], -2)
+
+
+def test_any_state_kind_module_is_wrapped():
+    enc = PositionsOnly()
+    env = TransformedEnv(make_env(render=False, num_objects=2), EncoderTransform(enc))
+    assert EncoderTransform(enc).kind == "state"
+    check_env_specs(env)
+    td = env.rollout(3, break_when_any_done=False)
+    assert torch.equal(td["next", "slots"][:, 2:], td["next", "object_pos"])
+    assert torch.equal(td["next", "slots"][:, 1], td["next", "ee_pos"])
+    assert torch.equal(td["goal_slots"][0, 2:, :2], td["desired_goal"][0])
