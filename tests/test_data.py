@@ -206,7 +206,8 @@ def test_manifest_validation_errors(clevr_ref, tmp_path):
 
     r = _copy(clevr_ref, tmp_path / "dtype")
     _edit_manifest(r, lambda m: m["keys"]["segmentation"].update(dtype="int64"))
-    with pytest.raises(DatasetError, match=r"segmentation\.memmap has 5,376 bytes.* 8-byte items need 43,008 \(truncated\)"):
+    with pytest.raises(DatasetError, match=r"segmentation\.memmap has 5,376 bytes.* 8-byte items need 43,008 "
+                                           r"\(truncated\)"):
         load_dataset(r)
 
     r = _copy(clevr_ref, tmp_path / "missing_key")

@@ -251,3 +251,14 @@ def test_older_damaged_datasets_regenerate_the_part_their_sha256_rejects(clean, 
     data = {k: v for k, v in _contents(ds).items() if k.endswith(".memmap")}
     assert data == {k: v for k, v in _contents(clean).items() if k.endswith(".memmap")}
     load_dataset(ds, "test")
+
+
+def test_a_lost_checksum_record_is_refused_and_regenerated(clean, ds):
+    manifest = json.loads((ds / "manifest.json").read_text())
+    del manifest["chunk_checksums"]
+    (ds / "manifest.json").write_text(json.dumps(manifest))
+    assert _refusal(ds).startswith(f"{ds / 'manifest.json'}: chunk_checksums missing or malformed")
+    m = _generate(ds)
+    assert [(c["part"], c["chunk"]) for c in m["repaired_chunks"]] == [("train", 0), ("train", 1), ("train", 2),
+                                                                         ("test", 0), ("test", 1)]
+    assert _contents(ds) == _contents(clean)

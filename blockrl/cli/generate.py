@@ -5,7 +5,8 @@
 
 Deterministic for a seed, resumable (rerun the same command), refuses a directory holding another config
 unless ``overwrite=true``. Rerunning it on a finished dataset checks every chunk's checksum and regenerates
-exactly the damaged chunks (truncated or corrupted files), byte-identically, and says which. Writes ``out/metrics.json`` (counts, timing, bytes per scene), ``out/preview.png`` and
+exactly the damaged chunks (truncated or corrupted files), byte-identically, and says which. Writes
+``out/metrics.json`` (counts, timing, bytes per scene, repaired chunks), ``out/preview.png`` and
 ``out/generate.csv`` (one row per committed chunk; also wandb, offline, with ``wandb=true``).
 """
 from __future__ import annotations

@@ -79,7 +79,8 @@ def fingerprint(obj) -> str:
 
 
 def tensor_checksum(t: torch.Tensor, chunk_bytes: int = 1 << 26) -> str:
-    """sha256 of a tensor's raw bytes (C order), streamed so that a large memmap is not loaded at once."""
+    """sha256 of a tensor's raw bytes (C order), streamed: the whole-key checksum of datasets made before
+    per-chunk checksums (``manifest["checksums"]``), still verified for them."""
     arr = t.numpy() if isinstance(t, torch.Tensor) else np.asarray(t)
     flat = arr.reshape(-1).view(np.uint8) if arr.size else np.zeros(0, np.uint8)
     h = hashlib.sha256()
@@ -181,6 +182,7 @@ class DatasetWriter:
         self.manifest["fingerprint"] = fingerprint(
             {k: self.manifest[k] for k in ("generator_version", "config", "counts", "keys")}
         )
+        # the checksum grid is not content: it stays out of the fingerprint
         self.manifest.update(chunk_size=int(chunk_size), checksum_algorithm=I.ALGORITHM)
         self.resumed = self._prepare(overwrite)
         self.upgraded = "chunk_size" not in self.manifest
@@ -255,14 +257,13 @@ class DatasetWriter:
         return arrays, resized
 
     def _recorded_checksums(self) -> dict:
+        """The recorded per-chunk checksums; missing or malformed records count as none (those chunks regenerate)."""
         source = self.manifest if self.manifest.get("status") == "complete" else read_json(self.root / PROGRESS)
         where = self.root / (MANIFEST if source is self.manifest else PROGRESS)
         checksums = source.get("chunk_checksums")
-        if not isinstance(checksums, Mapping):
-            raise DatasetError(f"{where} lacks chunk_checksums; pass overwrite=true to regenerate the dataset")
-        problem = I.check_entry_counts(checksums, list(self.keys), self.counts, self.chunk_size, where, PARTS)
-        if problem:
-            raise DatasetError(f"{problem}; pass overwrite=true to regenerate the dataset")
+        if not isinstance(checksums, Mapping) or I.check_entry_counts(
+                checksums, list(self.keys), self.counts, self.chunk_size, where, PARTS):
+            return I.empty_checksums(list(self.keys), self.counts, self.chunk_size)
         return copy.deepcopy(dict(checksums))
 
     def _legacy_checksums(self, resized_parts: set[str]) -> dict:
@@ -425,15 +426,15 @@ def _identity(root: Path, part: str, keys, n: int) -> tuple | None:
 
 def _recorded(manifest: dict, progress: dict, root: Path) -> tuple[dict | None, int | None]:
     """The chunk checksums and chunk size that cover the committed scenes (``None`` for older datasets)."""
+    if "chunk_size" not in manifest:
+        return None, None
     complete = manifest["status"] == "complete"
     where = root / (MANIFEST if complete else PROGRESS)
     checksums = (manifest if complete else progress).get("chunk_checksums")
-    if checksums is None:
-        return None, None
-    chunk_size = manifest.get("chunk_size")
+    chunk_size = manifest["chunk_size"]
     if not isinstance(chunk_size, int) or chunk_size < 1 or not isinstance(checksums, Mapping):
-        raise DatasetError(f"{root / MANIFEST}: chunk_size {chunk_size!r} or the chunk_checksums of {where.name} "
-                           f"are malformed; {I.REPAIR_HINT.format(root=root)}")
+        raise DatasetError(f"{where}: chunk_checksums missing or malformed (chunk_size {chunk_size!r}); "
+                           f"{I.REPAIR_HINT.format(root=root)}")
     problem = I.check_entry_counts(checksums, list(manifest["keys"]), manifest["counts"], chunk_size, where, PARTS)
     if problem:
         raise DatasetError(f"{problem}; {I.REPAIR_HINT.format(root=root)}")
