@@ -369,7 +369,7 @@ def test_checkpoint_roundtrip_and_errors(tmp_path, scenes):
     # corrupt file
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")
-    with pytest.raises(ValueError, match="could not be loaded"):
+    with pytest.raises(ValueError, match=r"bad\.pt"):  # a ValueError naming the file (blockrl.utils.io)
         load_scene_model(bad)
     # another model's weights under this config
     state = torch.load(path, weights_only=True)
