@@ -10,26 +10,56 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 
 from blockrl.encoders.state import StateEncoder
-from blockrl.cli.train import (ExplorationPolicy, ForeachSoftUpdate, TD3HERLoss, Trainer, horizon_for, linear_decay,
-                                 per_objects)
+from blockrl.cli.train import train
+from blockrl.rl.checkpoint import resume_run, warm_start
+from blockrl.rl.demonstrations import add_demonstrations
+from blockrl.rl.envs import env_horizon, env_success_radius, per_objects
+from blockrl.rl.hooks import EvalHook
+from blockrl.rl.exploration import ExplorationPolicy, linear_decay
+from blockrl.rl.loss import ForeachSoftUpdate, TD3HERLoss
+from blockrl.rl.run import make_run
 from torchrl.objectives import SoftUpdate, ValueEstimators
 
 torch.set_num_threads(1)
 
 RL = dict(num_envs=2, batch_size=16, buffer_size=2000, warmup_episodes=2, eval_every=24, eval_episodes=2,
-          eval_envs=2, checkpoint_every=24, parallel=False, horizon=6, eval_horizon=None, lr=5e-4, gamma=0.98,
+          eval_envs=2, checkpoint_every=24, parallel=False, eval_horizon=None, lr=5e-4, gamma=0.98,
           tau=0.05, action_noise=0.2, epsilon=0.3,
           decay=dict(final_fraction=0.5, epoch_episodes=1, start_epochs=2, end_epochs=6),
           her_ratio=0.3, her_goal_source=None, utd_ratio=0.5, policy_delay=2, target_noise=0.2,
           target_noise_clip=0.5, action_l2=1.0, target_value_range=[-100.0, 0.0], loss_function="l2",
-          success_radius=0.04, views=None)
+          views=None,
+          # what these tests were written against (the config's scale defaults differ)
+          normalize_slots=False, moved_fraction=0.0, reward_scale=1.0)
 POLICY = {"_target_": "blockrl.policies.EITPolicy", "embed_dim": 16, "num_heads": 2, "mlp_hidden": 16,
           "head_layers": 1}
 
 
+_DEFAULT_RL = None
+
+
+def default_rl() -> dict:
+    """The ``rl`` section of ``conf/train.yaml`` (scale=tiny), composed once: the defaults every test run starts from."""
+    global _DEFAULT_RL
+    if _DEFAULT_RL is None:
+        from pathlib import Path
+
+        from hydra import compose, initialize_config_dir
+        from omegaconf import OmegaConf
+
+        import blockrl
+
+        conf = str(Path(blockrl.__file__).parent / "conf")
+        with initialize_config_dir(config_dir=conf, version_base="1.3"):
+            cfg = compose("train", overrides=["scale=tiny", "out=unused", "encoder=state"])
+        _DEFAULT_RL = OmegaConf.to_container(cfg.rl, resolve=True)
+    return copy.deepcopy(_DEFAULT_RL)
+
+
 def make_cfg(frames=48, **rl):
-    return {"seed": 0, "threads": 1, "frames": frames, "rl": {**copy.deepcopy(RL), **rl},
-            "env": {"_target_": "test_transform.FakePushEnv", "num_objects": 1},
+    return {"seed": 0, "threads": 1, "device": "cpu", "frames": frames,
+            "rl": {**default_rl(), **copy.deepcopy(RL), **rl},
+            "env": {"_target_": "test_transform.FakePushEnv", "num_objects": 1, "horizon": 6, "success_radius": 0.04},
             "encoder": {"_target_": "blockrl.encoders.state.StateEncoder", "num_objects": 1},
             "policy": dict(POLICY)}
 
@@ -142,14 +172,16 @@ def test_ecrl_decay_schedule_and_per_object_settings():
     assert per_objects([1, 2, 3], 2, "x") == 2 and per_objects(7, 3, "x") == 7
     with pytest.raises(ValueError, match="no entry for 4 objects"):
         per_objects([1, 2, 3], 4, "frames")
-    assert horizon_for({"horizon": None}, 2) == 50 and horizon_for({"horizon": 9}, 2) == 9
+    assert env_horizon({"num_objects": 2, "horizon": None}) == 50 and env_horizon({"num_objects": 2, "horizon": 9}) == 9
+    assert env_horizon({"num_objects": 4}) == 150  # the env's rule beyond ECRL's table; the trainer follows it
+    assert env_success_radius({}) == 0.04 and env_success_radius({"success_radius": 0.05}) == 0.05
 
 
 @pytest.fixture(scope="module")
 def full_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("full")
-    tr = Trainer(make_cfg(frames=48), out)
-    return tr, tr.run(progress=False), out
+    tr = make_run(make_cfg(frames=48), out)
+    return tr, train(tr, progress=False), out
 
 
 def test_short_run_writes_checkpoint_metrics_and_learns_on_her_batches(full_run):
@@ -172,32 +204,32 @@ def test_init_from_starts_a_two_object_run_from_a_one_object_run(full_run, tmp_p
     cfg = make_cfg(frames=24, normalize_slots=False)
     cfg["env"]["num_objects"] = cfg["encoder"]["num_objects"] = 2
     cfg["init_from"] = str(src_out)
-    tr = Trainer(cfg, tmp_path / "two")
-    tr.warm_start(src_out / "checkpoint.pt")
+    tr = make_run(cfg, tmp_path / "two")
+    warm_start(tr, src_out / "checkpoint.pt", tr.cfg.get("init_normalizer") or "all")
     for k, v in src.loss.state_dict().items():
         torch.testing.assert_close(tr.loss.state_dict()[k], v)
     assert tr.layout.objects == (2, 3) and tr.state["frames"] == 0
-    m = tr.run(progress=False)
+    m = train(tr, progress=False)
     assert m["status"] == "done" and m["frames"] == 24
     with pytest.raises(FileNotFoundError, match="init_from=.*no blockrl-train checkpoint"):
-        Trainer(cfg, tmp_path / "missing").warm_start(tmp_path / "nowhere")
+        warm_start(make_run(cfg, tmp_path / "missing"), tmp_path / "nowhere")
     wide = make_cfg(normalize_slots=False)
     wide["policy"] = {**POLICY, "embed_dim": 32}
     with pytest.raises(ValueError, match="networks do not fit"):
-        Trainer(wide, tmp_path / "wide").warm_start(src_out)
+        warm_start(make_run(wide, tmp_path / "wide"), src_out)
     mlp = make_cfg(normalize_slots=False)
     mlp["policy"] = {"_target_": "blockrl.policies.MLPPolicy", "mlp_hidden": 16, "num_layers": 1}
     with pytest.raises(ValueError, match="trained with policy blockrl.policies.EITPolicy"):
-        Trainer(mlp, tmp_path / "mlp").warm_start(src_out)
+        warm_start(make_run(mlp, tmp_path / "mlp"), src_out)
     with pytest.raises(ValueError, match="normalize_slots"):
-        Trainer(make_cfg(normalize_slots=True), tmp_path / "norm").warm_start(src_out)
+        warm_start(make_run(make_cfg(normalize_slots=True), tmp_path / "norm"), src_out)
 
 
 @pytest.fixture(scope="module")
 def normalized_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("normalized")
-    tr = Trainer(make_cfg(frames=24, normalize_slots=True), out)
-    tr.run(progress=False)
+    tr = make_run(make_cfg(frames=24, normalize_slots=True), out)
+    train(tr, progress=False)
     return tr, out
 
 
@@ -208,15 +240,15 @@ def test_init_from_carries_the_normaliser_statistics_init_normalizer_names(norma
     cfg = make_cfg(frames=24, normalize_slots=True)
     cfg["env"]["num_objects"] = cfg["encoder"]["num_objects"] = 2
     cfg["init_normalizer"] = mode
-    tr = Trainer(cfg, tmp_path / mode)
-    tr.warm_start(src_out)
+    tr = make_run(cfg, tmp_path / mode)
+    warm_start(tr, src_out, tr.cfg.get("init_normalizer") or "all")
     constant = src.normalizer.constant_features()
     assert 0 < int(constant.sum()) < len(constant)  # positions varied, padding did not
     expect = {"varied": torch.where(constant, 0.0, src.normalizer.count), "all": src.normalizer.count,
               "none": torch.zeros_like(src.normalizer.count)}[mode]
     torch.testing.assert_close(tr.normalizer.count, expect)
     with pytest.raises(ValueError, match="init_normalizer='some'; allowed values"):
-        Trainer({**cfg, "init_normalizer": "some"}, tmp_path / "bad")
+        warm_start(make_run(cfg, tmp_path / "bad"), src_out, "some")
 
 
 def test_init_from_a_flat_critic_starts_a_per_object_critic_as_its_term(full_run, tmp_path):
@@ -225,14 +257,14 @@ def test_init_from_a_flat_critic_starts_a_per_object_critic_as_its_term(full_run
     cfg = make_cfg(frames=24)
     cfg["env"]["num_objects"] = cfg["encoder"]["num_objects"] = 2
     cfg["policy"] = {**POLICY, "critic_form": "per_object"}
-    tr = Trainer(cfg, tmp_path / "per_object")
-    tr.warm_start(src_out)
+    tr = make_run(cfg, tmp_path / "per_object")
+    warm_start(tr, src_out, tr.cfg.get("init_normalizer") or "all")
     theirs, mine = src.loss.state_dict(), tr.loss.state_dict()
     term = [k for k in mine if ".module.term." in k]
     assert term and all(k.startswith(("qvalue", "target_qvalue")) for k in term)
     for k, v in mine.items():
         torch.testing.assert_close(v, theirs[k.replace(".module.term.", ".module.")])
-    assert tr.run(progress=False)["frames"] == 24
+    assert train(tr, progress=False)["frames"] == 24
 
 
 def test_resume_is_exact(full_run, tmp_path):
@@ -240,10 +272,10 @@ def test_resume_is_exact(full_run, tmp_path):
     count, which changes float reductions; a run uses its configured ``threads``."""
     full = full_run[0]
     torch.set_num_threads(2)
-    part = Trainer(make_cfg(frames=24), tmp_path / "part")
-    part.run(progress=False)
-    resumed = Trainer(make_cfg(frames=48), tmp_path / "part")
-    resumed.run(resume=True, progress=False)
+    part = make_run(make_cfg(frames=24), tmp_path / "part")
+    train(part, progress=False)
+    resumed = make_run(make_cfg(frames=48), tmp_path / "part")
+    train(resumed, resume=True, progress=False)
     a, b = full.loss.state_dict(), resumed.loss.state_dict()
     assert a.keys() == b.keys()
     for k in a:
@@ -255,11 +287,11 @@ def test_resume_is_exact(full_run, tmp_path):
 def test_resume_with_another_learning_rate_uses_it(full_run, tmp_path):
     """The optimisers' saved state holds the run's old rl.lr; resuming with a new one must not keep the old."""
     _, _, out = full_run
-    resumed = Trainer(make_cfg(frames=60, lr=1e-4), out)
-    assert resumed.load()
-    lrs = [g["lr"] for o in (resumed.actor_optim, resumed.critic_optim) for g in o.param_groups]
+    resumed = make_run(make_cfg(frames=60, lr=1e-4), out)
+    assert resume_run(resumed)
+    lrs = [g["lr"] for o in (resumed.updater.actor_optim, resumed.updater.critic_optim) for g in o.param_groups]
     assert lrs and all(lr == 1e-4 for lr in lrs)
-    assert resumed.critic_optim.state  # the Adam moments were still restored
+    assert resumed.updater.critic_optim.state  # the Adam moments were still restored
 
 
 def test_resume_with_other_networks_fails_clearly_and_keeps_the_checkpoint(full_run, tmp_path):
@@ -270,27 +302,27 @@ def test_resume_with_other_networks_fails_clearly_and_keeps_the_checkpoint(full_
     cfg = make_cfg(frames=60)
     cfg["policy"] = {**POLICY, "critic_form": "per_object"}
     with pytest.raises(ValueError, match="resume from .*checkpoint.pt: its networks do not fit this run's"):
-        Trainer(cfg, out).load()
+        resume_run(make_run(cfg, out))
     assert (out / "checkpoint.pt").read_bytes() == before
 
 
 def _lrs(tr):
-    return [g["lr"] for o in (tr.actor_optim, tr.critic_optim) for g in o.param_groups]
+    return [g["lr"] for o in (tr.updater.actor_optim, tr.updater.critic_optim) for g in o.param_groups]
 
 
 def test_best_checkpoint_holds_the_networks_at_the_best_evaluation(tmp_path, monkeypatch):
     """best.pt is rewritten only when an evaluation beats every earlier one, and blockrl-eval and init_from read it."""
     from blockrl.cli.eval import load_run
 
-    tr = Trainer(make_cfg(frames=96), tmp_path)
+    tr = make_run(make_cfg(frames=96), tmp_path)
     successes, actors = iter([0.25, 0.5, 0.5, 0.25]), []  # evaluations at frames 24, 48, 72, 96
 
-    def fake_evaluate():
-        actors.append({k: v.clone() for k, v in tr.actor.state_dict().items()})
+    def fake_evaluate(hook, run):
+        actors.append({k: v.clone() for k, v in run.actor.state_dict().items()})
         return {"success_rate": next(successes)}
 
-    monkeypatch.setattr(tr, "evaluate", fake_evaluate)
-    tr.run(progress=False)
+    monkeypatch.setattr(EvalHook, "evaluate", fake_evaluate)
+    train(tr, progress=False)
     best = torch.load(tmp_path / "best.pt", weights_only=False)
     assert best["state"]["frames"] == 48 and best["state"]["best_success"] == 0.5  # the tie at 72 does not rewrite
     assert not {"actor_optim", "critic_optim", "rng", "replay_file"} & set(best)
@@ -298,57 +330,57 @@ def test_best_checkpoint_holds_the_networks_at_the_best_evaluation(tmp_path, mon
     for k, v in actor.state_dict().items():
         assert torch.equal(v, actors[1][k])
     assert any(not torch.equal(v, actors[1][k]) for k, v in tr.actor.state_dict().items())  # trained on after it
-    warm = Trainer(make_cfg(frames=24), tmp_path / "warm")
-    warm.warm_start(str(tmp_path / "best.pt"))
+    warm = make_run(make_cfg(frames=24), tmp_path / "warm")
+    warm_start(warm, str(tmp_path / "best.pt"))
     assert all(torch.equal(v, actors[1][k]) for k, v in warm.actor.state_dict().items())
 
 
 def test_lr_drop_lowers_the_rate_at_the_first_evaluation_that_reaches_it_and_a_resume_keeps_it(tmp_path):
     drop = {"at_success": 0.0, "lr": 2e-5}  # every evaluation reaches 0.0: the first one (frame 24) drops
-    tr = Trainer(make_cfg(frames=48, lr_drop=drop), tmp_path)
+    tr = make_run(make_cfg(frames=48, lr_drop=drop), tmp_path)
     assert _lrs(tr) == [5e-4, 5e-4]
-    tr.run(progress=False)
+    train(tr, progress=False)
     assert tr.state["lr_dropped_at"] == 24 and _lrs(tr) == [2e-5, 2e-5]
-    resumed = Trainer(make_cfg(frames=72, lr_drop=drop), tmp_path)
-    assert resumed.load() and resumed.state["lr_dropped_at"] == 24 and _lrs(resumed) == [2e-5, 2e-5]
+    resumed = make_run(make_cfg(frames=72, lr_drop=drop), tmp_path)
+    assert resume_run(resumed) and resumed.state["lr_dropped_at"] == 24 and _lrs(resumed) == [2e-5, 2e-5]
 
 
 def test_lr_drop_off_or_not_reached_keeps_rl_lr(tmp_path):
-    tr = Trainer(make_cfg(frames=48, lr_drop={"at_success": 1.0, "lr": 2e-5}), tmp_path)
-    tr._maybe_drop_lr(0.99)
+    tr = make_run(make_cfg(frames=48, lr_drop={"at_success": 1.0, "lr": 2e-5}), tmp_path)
+    tr.lr_drop.maybe_drop(tr.state, tr.updater, 0.99)
     assert tr.state["lr_dropped_at"] is None and _lrs(tr) == [5e-4, 5e-4]
-    tr._maybe_drop_lr(1.0)
+    tr.lr_drop.maybe_drop(tr.state, tr.updater, 1.0)
     assert tr.state["lr_dropped_at"] == 0 and _lrs(tr) == [2e-5, 2e-5]
-    off = Trainer(make_cfg(frames=48, lr_drop={"at_success": None, "lr": 2e-5}), tmp_path / "off")
-    off._maybe_drop_lr(1.0)
+    off = make_run(make_cfg(frames=48, lr_drop={"at_success": None, "lr": 2e-5}), tmp_path / "off")
+    off.lr_drop.maybe_drop(off.state, off.updater, 1.0)
     assert off.state["lr_dropped_at"] is None and _lrs(off) == [5e-4, 5e-4]
 
 
 def test_resuming_with_lr_drop_a_run_that_already_reached_it_drops_at_once(full_run, tmp_path):
     tr, _, out = full_run
     assert tr.state["best_success"] >= 0.0 and tr.state["lr_dropped_at"] is None
-    resumed = Trainer(make_cfg(frames=60, lr_drop={"at_success": 0.0, "lr": 3e-5}), out)
-    assert resumed.load() and resumed.state["lr_dropped_at"] == 48 and _lrs(resumed) == [3e-5, 3e-5]
+    resumed = make_run(make_cfg(frames=60, lr_drop={"at_success": 0.0, "lr": 3e-5}), out)
+    assert resume_run(resumed) and resumed.state["lr_dropped_at"] == 48 and _lrs(resumed) == [3e-5, 3e-5]
 
 
 @pytest.mark.parametrize("drop, match", [({"at_success": 1.5}, "at_success"),
                                          ({"at_success": 0.9, "lr": 0.0}, "lr_drop.lr")])
 def test_bad_lr_drop_is_a_clear_error(tmp_path, drop, match):
     with pytest.raises(ValueError, match=match):
-        Trainer(make_cfg(lr_drop=drop), tmp_path)
+        make_run(make_cfg(lr_drop=drop), tmp_path)
 
 
 def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
-    tr = Trainer(make_cfg(frames=24), tmp_path)
-    tr.run(progress=False)
+    tr = make_run(make_cfg(frames=24), tmp_path)
+    train(tr, progress=False)
     good = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
-    tr2 = Trainer(make_cfg(frames=48), tmp_path)
-    tr2.load()
+    tr2 = make_run(make_cfg(frames=48), tmp_path)
+    resume_run(tr2)
     with torch.no_grad():
         p = [v for v in tr2.loss.qvalue_network_params.values(True, True) if v.is_floating_point()][0]
         p.fill_(float("nan"))
     with pytest.raises(FloatingPointError, match="last good checkpoint"):
-        tr2.run(resume=False, progress=False)
+        train(tr2, resume=False, progress=False)
     kept = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
     assert kept["state"]["frames"] == good["state"]["frames"] == 24
     assert json.loads((tmp_path / "metrics.json").read_text())["status"] == "non-finite loss"
@@ -358,7 +390,7 @@ def test_image_encoder_without_checkpoint_is_a_clear_error(tmp_path):
     cfg = make_cfg()
     cfg["encoder"] = {"_target_": "blockrl.encoders.scene_model.SceneModel"}
     with pytest.raises(ValueError, match="encoder.checkpoint"):
-        Trainer(cfg, tmp_path)
+        make_run(cfg, tmp_path)
 
 
 def test_cli_config_runs_on_the_real_state_env(tmp_path):
@@ -399,7 +431,7 @@ def test_experiment_presets_compose(name, encoder, policy, k):
 
 def test_evaluate_scores_each_env_s_first_episode():
     from blockrl.metrics.rl import episode_metrics, object_progress
-    from blockrl.cli.train import evaluate
+    from blockrl.rl.evaluation import evaluate
     from torchrl.envs import SerialEnv, TransformedEnv
 
     from blockrl.encoders.transform import EncoderTransform
@@ -447,7 +479,7 @@ def test_td3_her_learns_a_reach_task(tmp_path):
     cfg["env"]["_target_"] = "test_train.ReachEnv"
     cfg["policy"] = {"_target_": "blockrl.policies.EITPolicy", "embed_dim": 32, "num_heads": 4, "mlp_hidden": 64,
                      "head_layers": 2}
-    m = Trainer(cfg, tmp_path).run(progress=False)
+    m = train(make_run(cfg, tmp_path), progress=False)
     assert m["final_eval"]["success_rate"] >= 0.6, m
 
 
@@ -455,8 +487,8 @@ def test_demonstrations_fill_their_buffer_and_a_share_of_every_batch(tmp_path):
     cfg = make_cfg(frames=120, horizon=30, demo_episodes=2, demo_noise=0.0, demo_fraction=0.25, bc_weight=1.0,
                    warmup_episodes=0)
     cfg["env"] = {"_target_": "blockrl.envs.FrankaPushEnv", "num_objects": 1, "render": False}
-    tr = Trainer(cfg, tmp_path)
-    tr.add_demonstrations(2)
+    tr = make_run(cfg, tmp_path)
+    add_demonstrations(tr, 2)
     assert tr.demo_buffer.num_episodes == 2 and len(tr.buffer) == 0
     assert tr.state["frames"] == 60 and tr.state["episodes"] == 2
     eps = tr.demo_buffer.storage[:2]
@@ -464,30 +496,30 @@ def test_demonstrations_fill_their_buffer_and_a_share_of_every_batch(tmp_path):
     start = (eps["achieved_goal"][:, 0] - eps["desired_goal"][:, 0]).norm(dim=-1)
     end = (eps["next", "achieved_goal"][:, -1] - eps["desired_goal"][:, -1]).norm(dim=-1)
     assert (moved > 0.02).all() and (end < start).all()  # the scripted pusher pushes towards the goal
-    m = tr.run(progress=False)  # one more iteration of 2 own episodes, then updates on mixed batches
+    m = train(tr, progress=False)  # one more iteration of 2 own episodes, then updates on mixed batches
     assert m["frames"] == 120 and m["status"] == "done" and m["updates"] == 30
-    batch = tr.sample_batch()
+    batch = tr.sampler.raw()
     assert batch.shape == (16,) and int(batch["demo"].sum()) == 4
     loss, info = tr.loss.actor_loss(batch)
     assert torch.isfinite(loss) and 0.0 <= float(info["bc_kept"]) <= 1.0 and float(info["bc_loss"]) >= 0.0
-    resumed = Trainer(cfg, tmp_path)
-    assert resumed.load() and resumed.demo_buffer.num_episodes == 2  # the demonstrations are checkpointed
+    resumed = make_run(cfg, tmp_path)
+    assert resume_run(resumed) and resumed.demo_buffer.num_episodes == 2  # the demonstrations are checkpointed
 
 
 def test_independent_her_relabels_two_objects_apart_and_rebuilds_their_goal_slots(tmp_path):
     cfg = make_cfg(frames=24, her_ratio=0.5, her_objects="independent", batch_size=512)
     cfg["env"] = {"_target_": "blockrl.envs.FrankaPushEnv", "num_objects": 2, "render": False}
     cfg["encoder"]["num_objects"] = 2
-    tr = Trainer(cfg, tmp_path)
-    tr.buffer.extend(tr.env.rollout(tr.T, break_when_any_done=False))
-    batch = tr.sample_batch()
+    tr = make_run(cfg, tmp_path)
+    tr.buffer.extend(tr.env.rollout(tr.task.horizon, break_when_any_done=False))
+    batch = tr.sampler.raw()
     steps = batch["object_goal_step"]
     assert steps.shape == (512, 2) and (steps[:, 0] != steps[:, 1]).any()
     goal = tr.encoder.encode_goal(batch["desired_goal"], batch["object_factors"], batch["object_pos"])
     her = batch["her"]
     assert her.any() and torch.allclose(batch["goal_slots"][her], goal[her])  # rebuilt from the mixed goals
     with pytest.raises(ValueError, match="her_objects='independent' needs goal_source='encoder'"):
-        Trainer({**cfg, "rl": {**cfg["rl"], "her_goal_source": "future_slots"}}, tmp_path / "img")
+        make_run({**cfg, "rl": {**cfg["rl"], "her_goal_source": "future_slots"}}, tmp_path / "img")
 
 
 def test_distractor_probe_settings_reach_the_env_encoder_and_replay(tmp_path):
@@ -497,9 +529,9 @@ def test_distractor_probe_settings_reach_the_env_encoder_and_replay(tmp_path):
     cfg["env"] = {"_target_": "blockrl.envs.FrankaPushEnv", "num_objects": 2, "render": False,
                   "moving_objects": 1, "moving_order": "first"}
     cfg["encoder"].update(num_objects=2, visible_objects=1)
-    tr = Trainer(cfg, tmp_path)
-    tr.buffer.extend(tr.env.rollout(tr.T, break_when_any_done=False))
-    batch = tr.sample_batch()
+    tr = make_run(cfg, tmp_path)
+    tr.buffer.extend(tr.env.rollout(tr.task.horizon, break_when_any_done=False))
+    batch = tr.sampler.raw()
     real = ~batch["her"]
     off_goal = (batch["desired_goal"][real] - batch["achieved_goal"][real]).norm(dim=-1)  # [R, 2], real goals
     assert (off_goal[:, 1] < 0.03).float().mean() > 0.9 and off_goal[:, 0].mean() > 0.05  # object 1 is the one to move
@@ -509,10 +541,10 @@ def test_distractor_probe_settings_reach_the_env_encoder_and_replay(tmp_path):
     dist = (batch["desired_goal"][:, 0] - batch["next", "achieved_goal"][:, 0]).norm(dim=-1, keepdim=True)
     torch.testing.assert_close(batch["next", "reward"], -tr.buffer.reward_scale * dist)
     with pytest.raises(ValueError, match="rl.reward_objects=3 but env.num_objects=2"):
-        Trainer({**cfg, "rl": {**cfg["rl"], "reward_objects": 3}}, tmp_path / "too_many")
+        make_run({**cfg, "rl": {**cfg["rl"], "reward_objects": 3}}, tmp_path / "too_many")
     with pytest.raises(ValueError, match="rl.her_relabel_objects=3 but env.num_objects=2"):
-        Trainer({**cfg, "rl": {**cfg["rl"], "her_relabel_objects": 3}}, tmp_path / "too_many_relabelled")
-    assert Trainer({**cfg, "rl": {**cfg["rl"], "her_relabel_objects": 1}}, tmp_path / "first").buffer.relabel_objects == 1
+        make_run({**cfg, "rl": {**cfg["rl"], "her_relabel_objects": 3}}, tmp_path / "too_many_relabelled")
+    assert make_run({**cfg, "rl": {**cfg["rl"], "her_relabel_objects": 1}}, tmp_path / "first").buffer.relabel_objects == 1
 
 
 def test_bc_term_clones_demonstrations_only_where_the_critic_prefers_them():

@@ -28,7 +28,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import hydra
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
@@ -460,8 +459,7 @@ def run_analysis(cfg: DictConfig, model=None) -> dict:
     return a.metrics
 
 
-@hydra.main(config_path="../conf", config_name="analyze", version_base="1.3")
-def main(cfg: DictConfig) -> None:
+def job(cfg: DictConfig) -> None:
     for key in ("checkpoint", "data"):
         if OmegaConf.is_missing(cfg, key):
             raise ValueError(f"{key}=... is required (blockrl-analyze checkpoint=runs/enc/checkpoint.pt "
@@ -473,6 +471,10 @@ def main(cfg: DictConfig) -> None:
           f"D {m['D']}  C {m['C']}  I {m['I']}  "
           f"position blocks {m.get('position_blocks')} -> {cfg.out}/metrics.json, {cfg.out}/{LAYOUT_FILE}")
 
+
+from blockrl.utils.cli import hydra_main  # noqa: E402
+
+main = hydra_main("analyze", job)
 
 if __name__ == "__main__":
     main()

@@ -21,7 +21,7 @@ import torch
 
 from blockrl.encoders.transform import encoder_kind
 from blockrl.encoders import build_encoder
-from blockrl.rl.envs import horizon_for, make_env
+from blockrl.rl.envs import env_horizon, env_success_radius, make_env, per_objects
 from blockrl.rl.evaluation import evaluate
 
 VIEW_SETTINGS = ("id_multi", "ood_multi", "id_single", "ood_single")
@@ -126,6 +126,68 @@ def markdown_tables(summary: dict, env_settings: list[str], view_settings: list[
     return "\n".join(lines) + "\n"
 
 
+def run_task(config: dict, horizon: int | None = None) -> tuple[int, float]:
+    """``(horizon, success radius)`` a run was trained for: ``horizon`` (eval's override), else the run's
+    ``rl.eval_horizon``, else its env's; runs written before the env owned them kept them under ``rl``."""
+    env_cfg, rl = config["env"], config["rl"]
+    radius = float(rl["success_radius"]) if "success_radius" in rl else env_success_radius(env_cfg)
+    train_horizon = rl.get("horizon") or env_horizon(env_cfg)
+    return int(horizon or rl.get("eval_horizon") or per_objects(train_horizon, int(env_cfg.get("num_objects", 1)),
+                                                                 "rl.horizon")), radius
+
+
+def check_settings(c: dict) -> dict:
+    """The env settings to evaluate (``settings`` picks some of ``env_settings``); bad names are refused."""
+    env_settings = dict(c["env_settings"])
+    if c.get("settings"):
+        bad = [k for k in c["settings"] if k not in env_settings]
+        if bad:
+            raise ValueError(f"settings={bad} not in env_settings; allowed values are {list(env_settings)}")
+        env_settings = {k: env_settings[k] for k in c["settings"]}
+    bad_views = [v for v in c["view_settings"] if v not in VIEW_SETTINGS]
+    if bad_views:
+        raise ValueError(f"view_settings {bad_views} unknown; allowed values are {list(VIEW_SETTINGS)}")
+    return env_settings
+
+
+def evaluate_cell(c: dict, loaded, split: str, view: str, seed: int, out: Path, tag: str) -> tuple[dict, list]:
+    """One grid cell of one run and seed: its metrics, and (``videos`` > 0) the rollout videos it recorded."""
+    config, encoder, actor, _ = loaded
+    env_cfg, rl = dict(config["env"]), config["rl"]
+    horizon, radius = run_task(config, c.get("horizon"))
+    overrides, views = view_overrides(view, env_cfg.get("cameras", ["front", "left", "right"]), int(c["single_view"]))
+    if view == "id_multi" and rl.get("views") is not None:
+        views = rl["views"]
+    overrides["split"] = split
+    env = make_env(env_cfg, encoder, num_envs=min(int(c["num_envs"]), int(c["episodes"])), horizon=horizon,
+                   seed=seed, views=views, **overrides)
+    try:
+        metrics, _ = evaluate(env, actor, int(c["episodes"]), horizon, radius, seed=seed)
+    finally:
+        env.close()
+    videos = []
+    if int(c.get("videos", 0)) > 0:
+        try:
+            videos = record_videos(env_cfg, encoder, actor, horizon, overrides, views, seed, int(c["videos"]),
+                                   out / "videos", tag, c.get("video_format", "gif"))
+        except Exception as e:  # noqa: BLE001 - videos need GL; the numbers must not depend on them
+            print(f"[blockrl-eval] no video for {tag} ({type(e).__name__}: {e})")
+    return metrics, videos
+
+
+def plot_runs_curve(runs: list, out: Path) -> None:
+    folders = [Path(r) if Path(r).is_dir() else Path(r).parent for r in runs]  # run=RUN/best.pt: RUN's curve
+    if not (folders[0] / "train.csv").exists():
+        return
+    try:
+        from blockrl.viz.curves import plot_curves
+
+        plot_curves({f.name: str(f / "train.csv") for f in folders if (f / "train.csv").exists()},
+                    out / "learning_curve.png", y=["train_success", "eval/success_rate"], x="frames")
+    except Exception as e:  # noqa: BLE001
+        print(f"[blockrl-eval] learning curve not drawn ({type(e).__name__}: {e})")
+
+
 def _main(cfg) -> dict:
     from omegaconf import OmegaConf
     from tqdm import tqdm
@@ -139,51 +201,22 @@ def _main(cfg) -> dict:
     if not runs or any(r in (None, "", "???") for r in runs):
         raise ValueError("run=DIR (a blockrl-train output folder) or run='[DIR1,DIR2]' is required")
     torch.set_num_threads(int(c.get("threads") or torch.get_num_threads()))
-    env_settings = dict(c["env_settings"])
-    if c.get("settings"):
-        bad = [k for k in c["settings"] if k not in env_settings]
-        if bad:
-            raise ValueError(f"settings={bad} not in env_settings; allowed values are {list(env_settings)}")
-        env_settings = {k: env_settings[k] for k in c["settings"]}
-    bad_views = [v for v in c["view_settings"] if v not in VIEW_SETTINGS]
-    if bad_views:
-        raise ValueError(f"view_settings {bad_views} unknown; allowed values are {list(VIEW_SETTINGS)}")
+    env_settings = check_settings(c)
     loaded = [load_run(r) for r in runs]
-    config0, enc0 = loaded[0][0], loaded[0][1]
-    kind = encoder_kind(enc0)
-    views_cfg = list(c["view_settings"])
-    view_settings = ["state"] if kind == "state" else views_cfg
+    kind = encoder_kind(loaded[0][1])
+    view_settings = ["state"] if kind == "state" else list(c["view_settings"])
     seeds = int(c["seeds"])
     per_seed: dict = {e: {v: [] for v in view_settings} for e in env_settings}
     cells = [(e, v, r, s) for e in env_settings for v in view_settings for r in range(len(loaded))
              for s in range(seeds)]
     videos = []
     for env_name, view, r, s in tqdm(cells, desc="blockrl-eval", disable=not c.get("progress", True)):
-        config, encoder, actor, _ = loaded[r]
-        env_cfg = dict(config["env"])
-        rl = config["rl"]
-        num_objects = int(env_cfg.get("num_objects", 1))
-        horizon = int(c.get("horizon") or rl.get("eval_horizon") or horizon_for(rl, num_objects, env_cfg.get("horizon")))
-        overrides, views = view_overrides(view, env_cfg.get("cameras", ["front", "left", "right"]),
-                                          int(c["single_view"]))
-        if view == "id_multi" and rl.get("views") is not None:
-            views = rl["views"]
-        overrides["split"] = env_settings[env_name]
         seed = int(c["seed"]) + 1000 * s + 100_000 * r
-        env = make_env(env_cfg, encoder, num_envs=min(int(c["num_envs"]), int(c["episodes"])), horizon=horizon,
-                       seed=seed, views=views, **overrides)
-        try:
-            metrics, _ = evaluate(env, actor, int(c["episodes"]), horizon, float(rl.get("success_radius", 0.04)),
-                                  seed=seed)
-        finally:
-            env.close()
+        cell_c = c if (r == 0 and s == 0) else {**c, "videos": 0}
+        metrics, clips = evaluate_cell(cell_c, loaded[r], env_settings[env_name], view, seed, out,
+                                       f"{env_settings[env_name]}_{view}")
         per_seed[env_name][view].append({**metrics, "run": str(runs[r]), "seed": seed})
-        if int(c.get("videos", 0)) > 0 and r == 0 and s == 0:
-            try:
-                videos += record_videos(env_cfg, encoder, actor, horizon, overrides, views, seed, int(c["videos"]),
-                                        out / "videos", f"{env_settings[env_name]}_{view}", c.get("video_format", "gif"))
-            except Exception as e:  # noqa: BLE001 - videos need GL; the numbers must not depend on them
-                print(f"[blockrl-eval] no video for {env_name}/{view} ({type(e).__name__}: {e})")
+        videos += clips
     summary = {e: {v: mean_std_over_seeds([{k: x for k, x in m.items() if k not in ("run", "seed")} for m in ms])
                    for v, ms in vs.items()} for e, vs in per_seed.items()}
     table = markdown_tables(summary, list(env_settings), view_settings)
@@ -192,26 +225,16 @@ def _main(cfg) -> dict:
               "encoder": kind, "videos": videos}
     atomic_write_json(out / "eval.json", result)
     atomic_write_bytes(out / "eval.md", table.encode())
-    folders = [Path(r) if Path(r).is_dir() else Path(r).parent for r in runs]  # run=RUN/best.pt: RUN's curve
-    if (folders[0] / "train.csv").exists():
-        try:
-            from blockrl.viz.curves import plot_curves
-
-            plot_curves({f.name: str(f / "train.csv") for f in folders if (f / "train.csv").exists()},
-                        out / "learning_curve.png", y=["train_success", "eval/success_rate"], x="frames")
-        except Exception as e:  # noqa: BLE001
-            print(f"[blockrl-eval] learning curve not drawn ({type(e).__name__}: {e})")
+    plot_runs_curve(runs, out)
     write_metrics(out, {"summary": summary, "episodes": int(c["episodes"]), "seeds": seeds * len(runs),
                         "encoder": kind, "table_md": str(out / "eval.md")})
     print(table)
     return result
 
 
-def main() -> Any:
-    import hydra
+from blockrl.utils.cli import hydra_main  # noqa: E402
 
-    return hydra.main(config_path="../conf", config_name="eval", version_base="1.3")(_main)()
-
+main = hydra_main("eval", _main)
 
 if __name__ == "__main__":
     main()

@@ -11,7 +11,6 @@ exactly the damaged chunks (truncated or corrupted files), byte-identically, and
 """
 from __future__ import annotations
 
-import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from blockrl.data.generate import generate_dataset
@@ -42,8 +41,7 @@ def run(cfg: DictConfig) -> dict:
     return metrics
 
 
-@hydra.main(config_path="../conf", config_name="generate", version_base="1.3")
-def main(cfg: DictConfig) -> None:
+def job(cfg: DictConfig) -> None:
     metrics = run(cfg)
     print(summary(metrics))
 
@@ -74,6 +72,10 @@ def summary(metrics: dict) -> str:
         line += "; added per-chunk checksums"
     return line
 
+
+from blockrl.utils.cli import hydra_main  # noqa: E402
+
+main = hydra_main("generate", job)
 
 if __name__ == "__main__":
     main()

@@ -528,8 +528,7 @@ def run(cfg: DictConfig) -> dict:
     return _finish(r, progress, time.perf_counter() - t0)
 
 
-@hydra.main(config_path="../conf", config_name="pretrain", version_base="1.3")
-def main(cfg: DictConfig) -> None:
+def job(cfg: DictConfig) -> None:
     try:
         run(cfg)
     except NonFiniteLossError as e:
@@ -539,6 +538,10 @@ def main(cfg: DictConfig) -> None:
         if dist.is_initialized():
             dist.destroy_process_group()
 
+
+from blockrl.utils.cli import hydra_main  # noqa: E402
+
+main = hydra_main("pretrain", job)
 
 if __name__ == "__main__":
     main()

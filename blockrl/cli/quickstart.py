@@ -12,7 +12,6 @@ import sys
 import time
 from pathlib import Path
 
-import hydra
 from omegaconf import DictConfig
 from tqdm import tqdm
 
@@ -78,10 +77,13 @@ def run_quickstart(cfg: DictConfig) -> dict:
     return metrics
 
 
-@hydra.main(config_path="../conf", config_name="quickstart", version_base="1.3")
-def main(cfg: DictConfig) -> None:
+def job(cfg: DictConfig) -> None:
     run_quickstart(cfg)
 
+
+from blockrl.utils.cli import hydra_main  # noqa: E402
+
+main = hydra_main("quickstart", job)
 
 if __name__ == "__main__":
     main()

@@ -7,7 +7,6 @@ segmentation) and ``out/metrics.json`` (the sampled factors, positions and camer
 """
 from __future__ import annotations
 
-import hydra
 import numpy as np
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
@@ -51,8 +50,7 @@ def render_episode(env, scale_up: int = 2) -> tuple[np.ndarray, dict]:
     return grid, info
 
 
-@hydra.main(config_path="../conf", config_name="render", version_base="1.3")
-def main(cfg: DictConfig) -> dict:
+def job(cfg: DictConfig) -> dict:
     from blockrl.viz.images import save_png
 
     out = prepare_out(cfg.out)
@@ -72,6 +70,10 @@ def main(cfg: DictConfig) -> dict:
     print(f"wrote {', '.join(str(out / f) for f in files)}")
     return metrics
 
+
+from blockrl.utils.cli import hydra_main  # noqa: E402
+
+main = hydra_main("render", job)
 
 if __name__ == "__main__":
     main()

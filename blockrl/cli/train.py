@@ -11,8 +11,6 @@ leaves the last good checkpoint untouched.
 from __future__ import annotations
 
 import time
-from typing import Any
-
 import torch
 
 from blockrl.rl.checkpoint import checkpoint_frame, resume_run, warm_start
@@ -152,11 +150,9 @@ def _main(cfg) -> dict:
     return metrics
 
 
-def main() -> Any:
-    import hydra
+from blockrl.utils.cli import hydra_main  # noqa: E402
 
-    return hydra.main(config_path="../conf", config_name="train", version_base="1.3")(_main)()
-
+main = hydra_main("train", _main)
 
 if __name__ == "__main__":
     main()

@@ -33,11 +33,10 @@ rl:
   stop_success: null           # stop once an evaluation's success rate reaches this (null: never)
   max_minutes: null            # wall-clock budget of the whole run, resumes included; stops with a checkpoint (null: none)
   # --- algorithm (paper Table 6 / ECRL) ---
-  parallel: false              # ParallelEnv instead of SerialEnv (no gain on 2 CPU cores, NOTES.md)
-  horizon: null                # null: ECRL 30/50/100 steps for 1/2/3 objects
-  eval_horizon: null           # null: the training horizon
+  parallel: false              # ParallelEnv instead of SerialEnv (measured: no gain on 2 CPU cores)
+  eval_horizon: null           # null: the training horizon (env.horizon, which the env owns)
   lr: 5.0e-4                   # resume=true applies a changed value (and rl.lr_drop's, once it has dropped)
-  lr_drop:                     # not in the paper: a late learning-rate drop that keeps what the climb found (README)
+  lr_drop:                     # not in the paper: a late learning-rate drop that keeps what the climb found (docs/rl-defaults.md)
     at_success: ${scale.rl.lr_drop_at_success}  # the first evaluation at or above this success rate lowers lr to
                                # lr_drop.lr for good (null: never; scale=small: 0.85); resuming a run whose best
                                # evaluation already reached it drops at once
@@ -58,7 +57,7 @@ rl:
   moved_fraction: ${scale.rl.moved_fraction}    # share of every batch from episodes that moved an object > 2 cm
   shuffle_tags: false          # not in the paper: permute the objects' index tags in every replay sample (the same
                                # permutation in state, next state and goal; needs encoder=state identity=index), so
-                               # every tag learns every object's role (blockrl/replay/augment.py, README)
+                               # every tag learns every object's role (blockrl/replay/augment.py, docs/rl-defaults.md)
   her_goal_source: null        # null: "encoder" for encoder=state, "future_slots" (the future step's slots) for images
   her_objects: joint           # joint (ECRL, the paper): one future step for all objects; independent: each object's
                                # goal relabelled on its own (needs her_goal_source=encoder, i.e. encoder=state)
@@ -74,9 +73,8 @@ rl:
   reward_scale: 5.12           # training reward = reward_scale * Eq. 11; ECRL: 2 / 0.39 m (table half-diagonal)
   target_value_range: [-100.0, 0.0]  # clamp of TD targets (null: none); ECRL: reward range [-2, 0] / (1 - gamma)
   loss_function: l2
-  success_radius: 0.04         # metres (ECRL dist_threshold)
   demo_episodes: 0             # >0: ScriptedPusher episodes in the replay before learning (not in the paper;
-                               #     counted as frames). Against push's exploration problem; see README.
+                               #     counted as frames). Against push's exploration problem; see docs/rl-defaults.md.
   demo_noise: 0.2              # Gaussian noise sigma on the demonstrations' actions
   demo_fraction: 0.125         # share of every batch drawn from the demonstrations (Nair et al. 2018: 128/1024)
   bc_weight: 0.0               # >0: actor loss += bc_weight * Q-filtered behaviour cloning on demonstration rows

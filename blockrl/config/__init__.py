@@ -105,7 +105,7 @@ def _check_train(values: dict) -> None:
     for key in ("env.moving_objects", "rl.reward_objects", "rl.her_relabel_objects", "encoder.visible_objects",
                 "policy.actor_objects", "policy.critic_objects"):
         _at_most(values, key, "env.num_objects")
-    for key in ("frames", "rl.buffer_size", "rl.horizon"):
+    for key in ("frames", "rl.buffer_size"):
         _per_object_entry(values, key)
     _heads_divide(values)
     if values.get("rl.shuffle_tags") and values.get("encoder.identity") != "index":

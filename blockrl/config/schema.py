@@ -70,7 +70,7 @@ POLICY = {  # conf/policy/*.yaml
 }
 
 ENCODER = {  # conf/encoder/*.yaml: the scene models' keys and the state encoder's
-    "encoder": Mapping(), "encoder.checkpoint": Optional(ExistingPath("file")), "encoder.num_slots": POS_INT,
+    "encoder": Mapping(), "encoder.checkpoint": Optional(ExistingPath("file")), "encoder.layout": Optional(ExistingPath()), "encoder.num_slots": POS_INT,
     "encoder.slot_dim": POS_INT, "encoder.num_agent_slots": COUNT, "encoder.slot_update": Choice(*SLOT_UPDATES),
     "encoder.num_blocks": Optional(POS_INT), "encoder.num_prototypes": POS_INT, "encoder.slot_iters": POS_INT,
     "encoder.slot_init": Choice(*SLOT_INITS), "encoder.memory_readout": Choice(*READOUTS),
@@ -101,7 +101,7 @@ RL = {  # conf/train.yaml rl section
     "rl": Mapping(), "rl.num_envs": POS_INT, "rl.batch_size": POS_INT, "rl.buffer_size": PerObjects(POS_INT),
     "rl.warmup_episodes": COUNT, "rl.eval_every": COUNT, "rl.eval_episodes": POS_INT, "rl.eval_envs": POS_INT,
     "rl.checkpoint_every": COUNT, "rl.stop_success": Optional(FRACTION), "rl.max_minutes": Optional(POSITIVE),
-    "rl.parallel": Bool(), "rl.horizon": Optional(PerObjects(POS_INT)), "rl.eval_horizon": Optional(POS_INT),
+    "rl.parallel": Bool(), "rl.eval_horizon": Optional(POS_INT),
     "rl.lr": POSITIVE, "rl.lr_drop.at_success": Optional(FRACTION), "rl.lr_drop.lr": POSITIVE,
     "rl.fused_adam": Bool(), "rl.gamma": FRACTION, "rl.tau": Float(gt=0, le=1),
     "rl.target_update": Choice("step", "iteration"), "rl.action_noise": Float(ge=0), "rl.epsilon": FRACTION,
@@ -112,7 +112,7 @@ RL = {  # conf/train.yaml rl section
     "rl.her_relabel_objects": Optional(POS_INT), "rl.utd_ratio": POSITIVE, "rl.policy_delay": POS_INT,
     "rl.target_noise": Float(ge=0), "rl.target_noise_clip": Float(ge=0), "rl.action_l2": Float(ge=0),
     "rl.reward_scale": POSITIVE, "rl.target_value_range": Optional(Interval()),
-    "rl.loss_function": Choice(*LOSS_FUNCTIONS), "rl.success_radius": POSITIVE, "rl.demo_episodes": COUNT,
+    "rl.loss_function": Choice(*LOSS_FUNCTIONS), "rl.demo_episodes": COUNT,
     "rl.demo_noise": Float(ge=0), "rl.demo_fraction": FRACTION, "rl.bc_weight": Float(ge=0), "rl.bc_q_filter": Bool(),
     "rl.views": Optional(ListOf(COUNT, min_len=1)),
 }
@@ -150,7 +150,7 @@ ANALYZE = {
     "checkpoint": ExistingPath("file"), "data": ExistingPath("dir"), "part": Choice("train", "test"),
     "num_scenes": Optional(POS_INT), "batch_size": POS_INT, "num_input_views": POS_INT, "single_view": COUNT,
     "match_slots": Choice(*MATCH_MODES), "fg_ignore_ids": ListOf(COUNT), "device": DEVICE, "threads": THREADS,
-    "update_checkpoint": Bool(), "dci.n_estimators": POS_INT, "dci.max_depth": POS_INT, "dci.num_bins": Int(min=2),
+    "dci.n_estimators": POS_INT, "dci.max_depth": POS_INT, "dci.num_bins": Int(min=2),
     "dci.train_frac": Float(gt=0, lt=1), "dci.num_blocks": POS_INT, "dci.position_threshold": FRACTION,
     "dci.seed": SEED, "kmeans.k": POS_INT, "kmeans.examples": COUNT, "kmeans.crop": POS_INT,
     "figures.scenes": COUNT, "figures.views": POS_INT, "curves": ListOf(Str()),

@@ -35,7 +35,9 @@ import torch
 from tensordict import TensorDict
 
 from blockrl.data import integrity as I
+from blockrl.utils.errors import UserError
 from blockrl.utils.io import atomic_write_json
+
 
 GENERATOR_VERSION = 2  # 2: cameras framed closer (franka3d objects ~2x the pixels), franka3d area = spawn region
 MANIFEST = "manifest.json"
@@ -45,7 +47,7 @@ PARTS: tuple[str, ...] = ("train", "test")
 PART_IDS = {"train": 0, "test": 1}
 
 
-class DatasetError(ValueError):
+class DatasetError(UserError, ValueError):
     """A dataset directory is missing, partial, corrupt or does not match what the caller expects.
 
     Its message is one line naming the file and what is wrong (the CLIs print it and exit with code 2).

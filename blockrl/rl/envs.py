@@ -6,9 +6,7 @@ import functools
 from torchrl.envs import ParallelEnv, SerialEnv, StepCounter, TransformedEnv
 
 from blockrl.encoders.transform import EncoderTransform, encoder_kind
-
-ECRL_HORIZON = {1: 30, 2: 50, 3: 100}
-
+from blockrl.envs.task import SUCCESS_RADIUS, horizon_for
 
 def per_objects(value, num_objects: int, name: str):
     """Config values may be one number or a list indexed by object count (ECRL's per-K settings)."""
@@ -20,15 +18,14 @@ def per_objects(value, num_objects: int, name: str):
     return value
 
 
-def horizon_for(rl_cfg, num_objects: int, env_horizon=None) -> int:
-    """``rl.horizon``, else the env config's ``horizon``, else ECRL's 30/50/100 steps for 1/2/3 objects."""
-    h = rl_cfg.get("horizon")
-    h = env_horizon if h is None else h
-    if h is None:
-        if num_objects not in ECRL_HORIZON:
-            raise ValueError(f"no ECRL horizon for {num_objects} objects; set rl.horizon=T")
-        return ECRL_HORIZON[num_objects]
-    return int(per_objects(h, num_objects, "rl.horizon"))
+def env_horizon(env_cfg: dict) -> int:
+    """The episode length the env config sets (``env.horizon``; null: ECRL's 30/50/100 steps for 1/2/3 objects)."""
+    return horizon_for(int(env_cfg.get("num_objects", 1)), env_cfg.get("horizon"))
+
+
+def env_success_radius(env_cfg: dict) -> float:
+    """``env.success_radius`` (metres, xy), the one radius training, HER and evaluation use."""
+    return float(env_cfg.get("success_radius", SUCCESS_RADIUS))
 
 
 def _make_one_env(env_cfg: dict, horizon: int, seed: int, overrides: dict) -> TransformedEnv:

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from blockrl.encoders.transform import encoder_kind
-from blockrl.rl.envs import horizon_for, make_env, per_objects
+from blockrl.rl.envs import env_horizon, env_success_radius, make_env, per_objects
 from blockrl.rl.exploration import DevicePolicy, ExplorationPolicy, ExplorationSchedule
 from blockrl.rl.loss import ForeachSoftUpdate, make_adam, make_loss
 from blockrl.rl.replay import BatchSampler, make_replay
@@ -42,9 +42,9 @@ class Task:
     def from_config(cls, cfg: dict) -> "Task":
         rl, env_cfg = cfg["rl"], dict(cfg["env"])
         k = int(env_cfg.get("num_objects", 1))
-        horizon = horizon_for(rl, k, env_cfg.get("horizon"))
+        horizon = env_horizon(env_cfg)
         return cls(env_cfg=env_cfg, num_objects=k, horizon=horizon, eval_horizon=int(rl["eval_horizon"] or horizon),
-                   radius=float(rl["success_radius"]), action_scale=float(env_cfg.get("action_scale", 0.125)),
+                   radius=env_success_radius(env_cfg), action_scale=float(env_cfg.get("action_scale", 0.125)),
                    frames=int(per_objects(cfg["frames"], k, "frames")), views=rl["views"])
 
 
