@@ -14,8 +14,10 @@ Robot poses (``robot_pose``):
   objects untouched; poses whose tip would sit inside an object are redrawn).
 - ``joints``: home posture plus uniform joint noise of ``joint_noise`` radians, within limits, tip above the table.
 
-Stored keys: those of DESIGN.md plus ``ee_pos [3]``; with ``fixed_views`` also ``fixed_pixels [Vf,H,W,3]``,
-``fixed_segmentation``, ``fixed_cam_extrinsics``, ``fixed_cam_intrinsics`` (views in ``fixed_views`` order).
+Stored keys (per scene): ``pixels [V,H,W,3]`` uint8, ``segmentation [V,H,W]``, ``cam_extrinsics [V,4,4]``,
+``cam_intrinsics [V,3,3]``, ``object_factors [K,F]``, ``object_pos [K,3]`` and ``ee_pos [3]``; with
+``fixed_views`` also ``fixed_pixels [Vf,H,W,3]``, ``fixed_segmentation``, ``fixed_cam_extrinsics``,
+``fixed_cam_intrinsics`` (views in ``fixed_views`` order).
 Segmentation: 0 background (table, floor, pedestal), 1 robot, 2+i object i.
 """
 from __future__ import annotations

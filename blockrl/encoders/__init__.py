@@ -36,8 +36,9 @@ Configs (``conf/encoder/``): ``osrt`` (OSRT baseline), ``blockslot`` (ours), ``b
 weights are plain overrides (``encoder.num_blocks=16 encoder.num_prototypes=32 encoder.lambda_bg=0.1``).
 
 Parts: :mod:`.ray_encoding` (sin/cos octaves), :mod:`.srt` (conv stem + transformer), :mod:`.slot_attention`,
-:mod:`.block_slot` (Eq. 6/7, concept memory), :mod:`.decoder` (Slot Mixer), :mod:`.baselines` (naive variants
-for benchmarks), :mod:`.synthetic` (analytic scenes for tests).
+:mod:`.block_slot` (Eq. 6/7, concept memory), :mod:`.decoder` (Slot Mixer), :mod:`.layout` (SlotLayout and
+``layout.json``), :mod:`.checkpoint`, :mod:`.build` (an RL run's frozen encoder), :mod:`.state` (the oracle),
+:mod:`.transform` (the TorchRL transform). Analytic test scenes are :mod:`blockrl.data.synthetic`.
 """
 from blockrl.encoders.build import build_encoder
 from blockrl.encoders.checkpoint import load_encoder

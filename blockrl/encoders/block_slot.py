@@ -5,7 +5,7 @@ Slot competition is the slot attention of :mod:`blockrl.encoders.slot_attention`
 - the background slot and each agent slot get their own GRU + MLP (Eq. 7, ``num_special`` groups);
 - each object slot is split into M blocks; block m of every object slot is updated by block GRU m and block
   MLP m (Eq. 6): REAL per-block weights, batched as ``einsum`` over a ``[G, ...]`` weight tensor, not a dense GRU
-  with masked weights (SysBinder's way, kept in :mod:`blockrl.encoders.baselines` for the benchmark);
+  with masked weights (SysBinder's way, kept in ``benchmarks/masked_block_gru.py`` for the benchmark);
 - then every block reads its concept memory of K learned prototypes by dot-product attention
   (``F.scaled_dot_product_attention`` with the M blocks as heads); the readout replaces the block
   (``memory_readout="replace"``, the paper), or is added to it (``"residual"``). Replacing makes every object

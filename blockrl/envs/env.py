@@ -10,8 +10,8 @@ Reward, success and episode length are :mod:`blockrl.envs.task`'s (paper Eq. 11/
 ``-mean_i ||g_i^d - g_i^a||_2`` over object xy positions, ``is_success`` every object within ``success_radius``
 (xy). The env owns both settings: ``env.success_radius`` and ``env.horizon`` (``horizon_for(num_objects)`` unless
 given: 30/50/100 steps for 1/2/3 objects, 150 for 4) are what training and evaluation read. An object leaving
-the table ends the episode as ``truncated`` with ``off_table`` set. The time limit itself is the trainer's
-(``StepCounter(env.horizon)``).
+the table ends the episode as ``truncated`` with ``off_table`` set. The time limit itself is the
+``StepCounter`` that :mod:`blockrl.rl.envs` wraps every env in (``env.horizon`` steps in training).
 
 ``render=False`` gives the same state keys without ``pixels``, ``goal_pixels``, ``segmentation`` and the camera
 matrices, and never creates a GL context (for state-based RL).
@@ -81,7 +81,7 @@ class FrankaPushEnv(EnvBase):
         spawn_x, spawn_y, min_spacing: object and goal spawn region and minimum centre spacing (ECRL's values);
             the spacing grows to keep bounding circles apart for large objects.
         success_radius: R (metres, xy) of ``is_success`` (ECRL: 0.04); ``env.success_radius``.
-        horizon: episode length the trainer and evaluation use, ``env.horizon`` (None:
+        horizon: episode length training and evaluation use, ``env.horizon`` (None:
             :func:`~blockrl.envs.task.horizon_for` ``(num_objects)``, ECRL's 30/50/100 for 1/2/3 objects, 150 for
             4); the env itself does not end episodes there.
         terminate_on_success: end the episode (``terminated``) once successful.

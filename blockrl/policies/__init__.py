@@ -1,4 +1,4 @@
-"""blockrl.policies: goal-conditioned actor/critic networks on slots (DESIGN.md > RL).
+"""blockrl.policies: goal-conditioned actor/critic networks on slots.
 
 ``policy=eit|bt|mlp`` instantiates a :class:`PolicyFactory`; ``factory.make_actor(layout)`` and
 ``factory.make_critic(layout)`` build ``TensorDictModule``s reading ``slots``/``goal_slots`` (and ``action``).

@@ -11,7 +11,8 @@ from torch import nn
 
 from blockrl.encoders.layout import SlotLayout
 
-# TensorDict keys of the RL contract (DESIGN.md > RL).
+# TensorDict keys every actor and critic reads and writes: actors (slots, goal_slots) -> action,
+# critics (slots, goal_slots, action) -> state_action_value.
 SLOTS_KEY = "slots"
 GOAL_SLOTS_KEY = "goal_slots"
 ACTION_KEY = "action"
@@ -41,8 +42,8 @@ class MultiHeadAttention(nn.Module):
     The policies attend over a handful of entities (2-6 tokens). For up to :data:`SMALL_ATTENTION_KEYS` keys the
     scores and the weighted sum are written out as broadcast products in the ``[..., T, h, e]`` layout the
     projections produce: SDPA's fused CPU kernel loops over every (batch, head) pair and needs the heads moved
-    in front and back, which at a batch of 256 costs more than the arithmetic (benchmarks/rl_update_levers.py,
-    README). From 5 keys on, ``F.scaled_dot_product_attention``.
+    in front and back, which at a batch of 256 costs more than the arithmetic (benchmarks/rl_update_levers.py;
+    docs/results/2026-12-16-rl-update-cost.md). From 5 keys on, ``F.scaled_dot_product_attention``.
     """
 
     def __init__(self, embed_dim: int, num_heads: int) -> None:

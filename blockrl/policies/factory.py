@@ -2,9 +2,9 @@
 
 A factory holds the hyperparameters (from ``conf/policy/*.yaml``); the ``SlotLayout`` arrives later, from the
 encoder, so networks are built by ``factory.make_actor(layout)`` / ``factory.make_critic(layout)``. Both return
-``TensorDictModule``s on the DESIGN.md > RL keys: actors ``(slots, goal_slots) -> action`` in [-1, 1], critics
-``(slots, goal_slots, action) -> state_action_value [*, 1]``. One critic is built; ``TD3Loss(num_qvalue_nets=2)``
-makes the twins (independently re-initialised copies) itself.
+``TensorDictModule``s on the keys of :mod:`blockrl.policies.common`: actors ``(slots, goal_slots) -> action`` in
+[-1, 1], critics ``(slots, goal_slots, action) -> state_action_value [*, 1]``. One critic is built;
+``TD3Loss(num_qvalue_nets=2)`` makes the twins (independently re-initialised copies) itself.
 """
 from __future__ import annotations
 

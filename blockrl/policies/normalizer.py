@@ -6,9 +6,9 @@ default initialisation then hardly sees the positions it must act on. Normalisin
 unit variance (clipped to ``+-clip``), with statistics shared by all slots so that permuting slots still
 commutes with it, puts every feature on the same footing; constant features map to zero.
 
-The trainer owns one :class:`SlotNormalizer`, updates it with every collected batch (current and goal slots),
-normalises replay batches with the current statistics before the TD3 loss, and wraps the actor for acting
-(:class:`NormalizedActor`); its state is checkpointed so that ``blockrl-eval`` acts exactly as training did.
+An RL run (:func:`blockrl.rl.run.make_run`) owns one :class:`SlotNormalizer`, updates it with every collected
+batch (current and goal slots, :mod:`blockrl.rl.collect`), normalises replay batches with the current statistics
+before the TD3 loss, and wraps the actor for acting (:class:`NormalizedActor`); its state is checkpointed so that ``blockrl-eval`` acts exactly as training did.
 """
 from __future__ import annotations
 

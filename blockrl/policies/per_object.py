@@ -1,11 +1,12 @@
 """``policy.critic_form=per_object``: a critic that is a mean of one shared network's value per object.
 
-Not in the paper (a probe of README > RL that learns). The reward of Eq. 11 is a mean over objects, so Q splits
-into one term per object wherever the objects do not touch each other. Each term here is the policy's own critic
-network (EIT, BT or MLP) on a one-object scene, ``[agent slots, object k]`` now and at the goal, with the action:
-the value of pushing object k cannot depend on where another object stands. Why: beside a distractor, the flat
-critics' values moved several times more with where the distractor stood, away from the tip, the object and its
-goal, than with the action (``benchmarks/critic_nuisance.py``), and critics blind to the distractor learned.
+Not in the paper (a probe of why 2-object push did not learn; docs/rl-defaults.md has what it measured). The reward
+of Eq. 11 is a mean over objects, so Q splits into one term per object wherever the objects do not touch each other.
+Each term here is the policy's own critic network (EIT, BT or MLP) on a one-object scene,
+``[agent slots, object k]`` now and at the goal, with the action: the value of pushing object k cannot depend on
+where another object stands. Why: beside a distractor, the flat critics' values moved several times more with where
+the distractor stood, away from the tip, the object and its goal, than with the action
+(``benchmarks/critic_nuisance.py``), and critics blind to the distractor learned.
 
 Goal object k is the goal slot matched to current object k on the static blocks (the Block Transformer's
 Hungarian matching, ``policies/matching.py``) when the layout has blocks, and goal slot k otherwise.

@@ -8,11 +8,11 @@ mlp_hidden: ${scale.policy.mlp_hidden}
 head_layers: ${scale.policy.head_layers}
 self_layers: 1          # self-attention layers over [objects, agent now/goal, action] (App. A.1: 1)
 action_encoder: linear  # critic's action token: linear (App. A.1) | mlp (EIT's action MLP)
-critic: bt              # the critic network: bt (the paper) | eit (EIT's critic beside the BT actor; see README)
+critic: bt              # the critic network: bt (the paper) | eit (EIT's critic beside the BT actor; an ablation)
 # self-attention tokens beside h_n: all (+ the current and matched goal object slots) | agents (the agent slots only).
 # App. A.1 feeds that stage "the slots extracted from current and goal observations"; `all` reads it as every
 # foreground slot. With `agents` the actor lost the current object's position and BT never learned 1-object push
-# (README, "RL that learns"); `all` is the reading that learns, at every scale.
+# (docs/results/2026-12-16-bt-diagnosis.md); `all` is the reading that learns, at every scale.
 slot_tokens: all
 matcher: auto
 deactivate_vmap: true

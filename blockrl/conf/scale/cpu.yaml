@@ -1,4 +1,4 @@
-# scale=cpu: scale=small plus the pretraining recipe that found objects on 2 CPU cores (README, "Object discovery"):
+# scale=cpu: scale=small plus the pretraining recipe that found objects on 2 CPU cores (docs/object-discovery.md):
 # 32x32 datasets, batch 32 x 256 rays, the mixture decoder and the table-plane ray code, and for block-slot the
 # balanced mask loss from step 2000. Policies, RL and the encoder's widths are scale=small's.
 defaults:
@@ -11,7 +11,7 @@ encoder:
   ray_encoding: {plane_octaves: 6, plane_start: -1}
   decoder: {kind: mixture}
   mask_loss: balanced  # Eq. 4's error averaged over role and other rays apart: the plain mean let the background take
-                       # every ray (README, "Object discovery")
+                       # every ray (docs/object-discovery.md)
 pretrain:
   mask_start: 2000     # block-slot: mask losses join once the object slots have formed (measured on clevr3d: ~2000)
   batch_size: 32

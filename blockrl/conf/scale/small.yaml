@@ -5,7 +5,8 @@ policy:  # blockrl.policies (conf/policy/*.yaml)
   num_heads: 4
   mlp_hidden: 128
   head_layers: 3
-  flat_mlp_hidden: 256  # policy=mlp's width; 128 plateaued near 0.86 success on 1-object push (README)
+  flat_mlp_hidden: 256  # policy=mlp's width; 128 plateaued near 0.86 success on 1-object push
+                        # (docs/rl-defaults.md)
 dataset:  # blockrl.data (conf/dataset/*.yaml): scenes per part, image size, views per scene
   image_size: 64
   chunk_size: 64
@@ -29,12 +30,13 @@ rl:  # blockrl-train / blockrl-eval (conf/train.yaml, conf/eval.yaml): sizes; al
   eval_goals: 96
   eval_seeds: 3
   # Learning settings. The paper (Table 6) and ECRL's code disagree on the HER ratio; this scale follows what was
-  # measured to learn on 1-object push within its frames (README > RL that learns):
+  # measured to learn on 1-object push within its frames (docs/rl-defaults.md):
   her_ratio: 0.8         # ECRL's code (n_sampled_goal=4); the paper's Table 6 says 0.3
   normalize_slots: true  # ECRL's code normalises entity features (running mean/std, clip 5); the paper is silent
   moved_fraction: 0.5    # not in the paper nor ECRL: half of every batch from episodes that moved an object
   lr_drop_at_success: 0.85  # not in the paper nor ECRL (constant lr): 5e-4 -> 1e-4 once an eval reaches 0.85
-                           # (the 1-object MLP sat at 0.83-0.89 for 90k frames under a 0.9 trigger; README)
+                           # (the 1-object MLP sat at 0.83-0.89 for 90k frames under a 0.9 trigger;
+                           # docs/rl-defaults.md)
 encoder:  # blockrl.encoders (conf/encoder/*.yaml): SceneModel sizes
   num_slots: 5
   slot_dim: 64
