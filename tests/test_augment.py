@@ -7,7 +7,8 @@ from tensordict import TensorDict
 
 from blockrl.encoders.state import StateEncoder
 from blockrl.replay.augment import permute_object_tags
-from blockrl.cli.train import SLOT_KEYS, Trainer
+from blockrl.rl.replay import SLOT_KEYS
+from blockrl.rl.run import make_run
 from test_train import make_cfg
 
 K, B = 3, 64
@@ -75,7 +76,7 @@ def _two_object_cfg(**rl):
 
 
 def _update_batch(tr):
-    """The batch the critic loss sees in one ``Trainer.update``."""
+    """The batch the critic loss sees in one TD3 update (``run.updater.step()``)."""
     seen = {}
     value_loss = tr.loss.value_loss
 
@@ -84,16 +85,16 @@ def _update_batch(tr):
         return value_loss(batch)
 
     tr.loss.value_loss = spy
-    tr.update()
+    tr.updater.step()
     return seen["batch"]
 
 
-def test_trainer_updates_on_shuffled_tags_and_stays_deterministic(tmp_path):
+def test_updates_run_on_shuffled_tags_and_stays_deterministic(tmp_path):
     cfg = _two_object_cfg(normalize_slots=False)
     batches = []
     for run in ("a", "b"):
-        tr = Trainer(copy.deepcopy(cfg), tmp_path / run)
-        tr.buffer.extend(tr.env.rollout(tr.T, break_when_any_done=False))
+        tr = make_run(copy.deepcopy(cfg), tmp_path / run)
+        tr.buffer.extend(tr.env.rollout(tr.task.horizon, break_when_any_done=False))
         batches.append(_update_batch(tr))
     tags = _tags(batches[0]["slots"], tr.encoder)
     assert (tags[:, 0] == 1).any() and (tags[:, 0] == 0).any()  # both orders reach the loss
@@ -109,5 +110,5 @@ def test_shuffle_tags_refuses_slots_whose_tags_are_not_arbitrary(tmp_path, encod
     cfg = _two_object_cfg()
     cfg["encoder"].update(encoder)
     with pytest.raises(ValueError, match=match):
-        Trainer(cfg, tmp_path)
+        make_run(cfg, tmp_path)
     assert not any(tmp_path.iterdir())  # refused before anything is written

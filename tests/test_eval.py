@@ -9,7 +9,8 @@ from hydra import compose, initialize_config_dir
 
 import blockrl.cli.eval as eval_mod
 from blockrl.cli.eval import load_run, markdown_tables, view_overrides
-from blockrl.cli.train import Trainer
+from blockrl.cli.train import train
+from blockrl.rl.run import make_run
 from test_train import make_cfg
 
 torch.set_num_threads(1)
@@ -39,7 +40,11 @@ def state_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("rl_state")
     from blockrl.utils.logging import RunLogger
 
-    Trainer(make_cfg(frames=24), out, logger=RunLogger(out, "train", use_wandb=False)).run(progress=False)
+    logger = RunLogger(out, "train", use_wandb=False)
+    try:
+        train(make_run(make_cfg(frames=24), out), progress=False, logger=logger)
+    finally:
+        logger.close()
     return out
 
 
@@ -118,7 +123,7 @@ def test_image_run_end_to_end_with_view_settings_and_videos(tmp_path):
     run = tmp_path / "rl"
     m = train_mod._main(_compose("train", [
         "encoder=blockslot", f"encoder.checkpoint={tmp_path / 'enc.pt'}", "policy=eit", "env.num_objects=1",
-        "env.image_size=32", "scale=tiny", "frames=16", "rl.horizon=4", "rl.eval_episodes=2", f"out={run}",
+        "env.image_size=32", "scale=tiny", "frames=16", "env.horizon=4", "rl.eval_episodes=2", f"out={run}",
         "wandb=false", "progress=false"]))
     assert m["encoder"] == "image" and m["frames"] == 16
     res = eval_mod._main(_compose("eval", [f"run={run}", f"out={tmp_path / 'eval'}", "episodes=2", "seeds=1",

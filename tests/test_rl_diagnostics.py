@@ -126,7 +126,7 @@ def test_done_object_probe_marks_each_object_done_and_scores_the_actor_against_t
     from blockrl.encoders.state import StateEncoder
     from blockrl.envs.scripted import ScriptedPusher
     from blockrl.rl.diagnostics import done_object_probe
-    from blockrl.cli.train import TD3HERLoss
+    from blockrl.rl.loss import TD3HERLoss
 
     enc = StateEncoder(2, identity="index")
     seen = []
@@ -205,13 +205,15 @@ def test_input_sensitivity_of_a_linear_actor_matches_its_weights():
 
 def test_train_csv_logs_the_instruments_and_a_normalised_run_resumes_exactly(tmp_path):
     from blockrl.cli.eval import load_run
-    from blockrl.cli.train import Trainer
+    from blockrl.cli.train import train
+    from blockrl.rl.checkpoint import resume_run
+    from blockrl.rl.run import make_run
     from blockrl.utils.logging import RunLogger
 
     (tmp_path / "a").mkdir()
     logger = RunLogger(tmp_path / "a", "train", use_wandb=False)
-    full = Trainer(make_cfg(frames=48, normalize_slots=True), tmp_path / "a", logger=logger)
-    full.run(progress=False)
+    full = make_run(make_cfg(frames=48, normalize_slots=True), tmp_path / "a")
+    train(full, progress=False, logger=logger)
     logger.close()
     header = (tmp_path / "a" / "train.csv").read_text().splitlines()[0].split(",")
     for col in ("explore/moved_share", "actor/mean_abs_action", "actor/saturated", "critic/td_error",
@@ -219,10 +221,9 @@ def test_train_csv_logs_the_instruments_and_a_normalised_run_resumes_exactly(tmp
                 "actor/sens_agent"):
         assert col in header
     assert (full.normalizer.count > 0).all()
-    part = Trainer(make_cfg(frames=24, normalize_slots=True), tmp_path / "b")
-    part.run(progress=False)
-    resumed = Trainer(make_cfg(frames=48, normalize_slots=True), tmp_path / "b")
-    resumed.run(resume=True, progress=False)
+    train(make_run(make_cfg(frames=24, normalize_slots=True), tmp_path / "b"), progress=False)
+    resumed = make_run(make_cfg(frames=48, normalize_slots=True), tmp_path / "b")
+    train(resumed, resume=True, progress=False)
     for k, v in full.normalizer.state_dict().items():
         torch.testing.assert_close(resumed.normalizer.state_dict()[k], v, rtol=0, atol=0)
     for k, v in full.loss.state_dict().items():
@@ -230,7 +231,7 @@ def test_train_csv_logs_the_instruments_and_a_normalised_run_resumes_exactly(tmp
     _, _, actor, _ = load_run(tmp_path / "a")  # blockrl-eval acts on normalised slots too
     assert isinstance(actor, NormalizedActor) and torch.equal(actor.normalizer.total, full.normalizer.total)
     with pytest.raises(ValueError, match="normalize_slots"):
-        Trainer(make_cfg(frames=72, normalize_slots=False), tmp_path / "a").load()
+        resume_run(make_run(make_cfg(frames=72, normalize_slots=False), tmp_path / "a"))
 
 
 def test_device_setting_is_checked():
@@ -260,7 +261,7 @@ def test_critic_nuisance_is_zero_for_a_critic_blind_to_the_object_and_not_for_on
     from blockrl.encoders.state import StateEncoder
     from blockrl.policies import get_policy
     from blockrl.rl.diagnostics import critic_nuisance
-    from blockrl.cli.train import TD3HERLoss
+    from blockrl.rl.loss import TD3HERLoss
 
     enc = StateEncoder(2, identity="index")
     gen = torch.Generator().manual_seed(0)
@@ -287,14 +288,15 @@ def test_critic_nuisance_is_zero_for_a_critic_blind_to_the_object_and_not_for_on
 def test_a_two_object_run_logs_the_done_object_probe(tmp_path):
     import csv
 
-    from blockrl.cli.train import Trainer
+    from blockrl.cli.train import train
+    from blockrl.rl.run import make_run
     from blockrl.utils.logging import RunLogger
 
     cfg = make_cfg(frames=24)
     cfg["env"] = {"_target_": "blockrl.envs.FrankaPushEnv", "num_objects": 2, "render": False}
     cfg["encoder"].update(num_objects=2, identity="index")
     logger = RunLogger(tmp_path, "train", use_wandb=False)
-    Trainer(cfg, tmp_path, logger=logger).run(progress=False)
+    train(make_run(cfg, tmp_path), progress=False, logger=logger)
     logger.close()
     rows = [r for r in csv.DictReader(open(tmp_path / "train.csv")) if r.get("critic/q_gap_done_1")]
     assert rows
