@@ -10,14 +10,16 @@ leaves the last good checkpoint untouched.
 """
 from __future__ import annotations
 
+import math
 import time
 import torch
 
 from blockrl.rl.checkpoint import checkpoint_frame, resume_run, warm_start
-from blockrl.rl.collect import make_collector, record_round, updates_due
+from blockrl.rl.collect import frames_per_round, make_collector, record_round, updates_due
 from blockrl.rl.demonstrations import add_demonstrations
 from blockrl.rl.hooks import make_hooks
 from blockrl.rl.run import RLRun, make_run
+from blockrl.rl.summary import closing_line, finish
 
 NAME = "[blockrl-train]"
 
@@ -38,6 +40,15 @@ def start(run: RLRun, resume: bool, logger=None) -> None:
         add_demonstrations(run, int(run.rl["demo_episodes"]))
 
 
+def announce_rounding(run: RLRun) -> None:
+    """Frames come in whole collection rounds; say so when ``frames`` is not a multiple of one."""
+    per_round = frames_per_round(run)
+    if run.task.frames % per_round:
+        total = math.ceil(run.task.frames / per_round) * per_round
+        print(f"{NAME} frames={run.task.frames} is not a multiple of a collection round ({run.num_envs} envs x "
+              f"{run.task.horizon} steps = {per_round} frames): training to {total} frames")
+
+
 def train(run: RLRun, resume: bool = False, progress: bool = True, logger=None) -> dict:
     """Train ``run`` to its frames (or a stop rule); returns the metrics written to ``out/metrics.json``."""
     from tqdm import tqdm
@@ -49,6 +60,7 @@ def train(run: RLRun, resume: bool = False, progress: bool = True, logger=None) 
     # that float reductions (and hence a resumed run) do not depend on when an env was (re)built.
     threads = int(run.cfg.get("threads") or torch.get_num_threads())
     torch.set_num_threads(threads)
+    announce_rounding(run)
     collector = make_collector(run)
     bar = tqdm(total=run.task.frames, initial=run.state["frames"], desc="blockrl-train", unit="frame",
                disable=not progress, dynamic_ncols=True)
@@ -94,24 +106,6 @@ def train(run: RLRun, resume: bool = False, progress: bool = True, logger=None) 
     return finish(run, status)
 
 
-def finish(run: RLRun, status: str, error: str | None = None) -> dict:
-    """Write ``out/metrics.json`` (status, counters, best and final evaluation, the machine the minutes are from)."""
-    from blockrl.encoders.transform import encoder_kind
-    from blockrl.utils.io import write_metrics
-    from blockrl.utils.machine import machine_info
-
-    s = run.state
-    m = {"status": status, "frames": s["frames"], "episodes": s["episodes"], "updates": s["updates"],
-         "minutes": s["elapsed_s"] / 60, "best_eval_success": s["best_success"], "final_eval": s["last_eval"],
-         "num_objects": run.task.num_objects, "horizon": run.task.horizon,
-         "policy": getattr(run.policy_factory, "name", "?"), "encoder": encoder_kind(run.encoder),
-         "machine": machine_info()}
-    if error:
-        m["error"] = error
-    write_metrics(run.out, m)
-    return m
-
-
 def plot_learning_curve(out) -> None:
     try:
         from blockrl.viz.curves import plot_curves
@@ -120,13 +114,6 @@ def plot_learning_curve(out) -> None:
         plot_curves(out / "train.csv", out / "learning_curve.png", y=cols, x="frames")
     except Exception as e:  # noqa: BLE001 - a missing plot must not fail a finished run
         print(f"{NAME} learning curve not drawn ({type(e).__name__}: {e})")
-
-
-def closing_line(out, m: dict) -> str:
-    last = (m.get("final_eval") or {}).get("success_rate")
-    success = "no evaluation" if last is None else f"eval success {last:.3f} (best {m['best_eval_success']:.3f})"
-    updates = "" if m["updates"] else "; no update was made (the run ended within warm-up)"
-    return f"{NAME} {m['status']}: {m['frames']} frames, {m['updates']} updates, {success}{updates} -> {out}"
 
 
 def _main(cfg) -> dict:
