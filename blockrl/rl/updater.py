@@ -41,27 +41,26 @@ class TD3Updater:
         optimiser touches the weights."""
         batch = self.sampler.sample()
         loss_q, meta = self.loss.value_loss(batch)
-        if not torch.isfinite(loss_q):
-            raise FloatingPointError(f"non-finite critic loss ({loss_q.item()}) at update {self.state['updates']}")
-        self.critic_optim.zero_grad(set_to_none=True)
-        loss_q.backward()
-        self.critic_optim.step()
+        self._descend(self.critic_optim, loss_q, "critic")
         out = {"loss_qvalue": loss_q.detach(), "q_pred": meta["pred_value"].mean(),
                "q_target": meta["target_value"].mean(),
                "critic/td_error": (meta["pred_value"] - meta["target_value"]).abs().mean()}
         self.state["updates"] += 1
         if self.state["updates"] % self.policy_delay == 0:
             loss_a, meta_a = self.loss.actor_loss(batch)
-            if not torch.isfinite(loss_a):
-                raise FloatingPointError(f"non-finite actor loss ({loss_a.item()}) at update {self.state['updates']}")
-            self.actor_optim.zero_grad(set_to_none=True)
-            loss_a.backward()
-            self.actor_optim.step()
+            self._descend(self.actor_optim, loss_a, "actor")
             if self.target_update == "step":
                 self.target_updater.step()
             out["loss_actor"] = loss_a.detach()
             out.update({k: meta_a[k] for k in ("bc_loss", "bc_kept") if k in meta_a})
         return out
+
+    def _descend(self, optim, loss: torch.Tensor, what: str) -> None:
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"non-finite {what} loss ({loss.item()}) at update {self.state['updates']}")
+        optim.zero_grad(set_to_none=True)
+        loss.backward()
+        optim.step()
 
     def train(self, n_updates: int) -> dict:
         """``n_updates`` steps; the mean of each logged value over them and the update rate."""
