@@ -1,5 +1,8 @@
 """Replay for blockrl-train: the HER buffer (and an optional demonstration buffer) and the batch pipeline that feeds
-the TD3 update (mix in demonstrations, permute object tags, normalise slots)."""
+the TD3 update (mix in demonstrations, permute object tags, normalise slots).
+
+The batch steps are not TorchRL ``ReplayBuffer`` transforms because a batch draws from two buffers and the
+normaliser's statistics move with every collected round, after the buffer has stored it."""
 from __future__ import annotations
 
 import functools

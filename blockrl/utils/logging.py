@@ -15,6 +15,8 @@ class RunLogger:
 
     wandb runs offline by default (no account needed); ``wandb=False`` disables it. The CSV is append-only so a
     resumed run continues the same file; its columns are the union of keys seen so far (a new key rewrites it).
+    Not TorchRL's ``CSVLogger``/``WandbLogger``: a resume must cut the CSV back to the checkpoint's frame
+    (:meth:`truncate`) and rows gain columns as diagnostics appear, which those loggers do not do.
     """
 
     def __init__(self, out: str | os.PathLike, name: str = "log", config: dict | None = None,
