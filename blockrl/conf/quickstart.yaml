@@ -1,7 +1,9 @@
 # blockrl-quickstart out=quickstart
 # The whole chain at scale=tiny: dataset -> encoder pretraining -> analysis -> RL (oracle state and frozen
 # block-slot encoder) -> evaluation grid -> report. Each stage is a normal blockrl command whose folder lands in
-# ${out}/<stage>; a finished stage (its metrics.json exists) is skipped on rerun, so an interrupted quickstart resumes.
+# ${out}/<stage>. Rerun the same command after an interruption: a finished stage (its metrics.json) is skipped, an
+# interrupted train/pretrain stage continues its checkpoint.pt (resume=true), a stage that left only start-up files
+# starts again (overwrite=true), the dataset resumes itself; the report is rebuilt every time (overwrite=true).
 defaults:
   - common
   - _self_
