@@ -1,19 +1,28 @@
-"""RL throughput: TD3 updates/s (MLP, EIT, BT) against a plain PyTorch TD3 step, HER sampling time, collection
-steps/s through the image encoder; prints ONE JSON object.
+"""RL throughput: TD3 updates/s (MLP, EIT, BT) against a plain PyTorch TD3 step and this CPU's matmul peak, HER
+sampling time, collection steps/s through the image encoder; prints ONE JSON object.
 
     .venv/bin/python benchmarks/rl_throughput.py [--batch-size 512] [--num-objects 2] [--scale small]
+    .venv/bin/python benchmarks/rl_throughput.py --scale tiny --batch-size 32 --updates 2 --policies mlp \
+        --skip-collection --peak-size 512          # a smoke run of a few seconds
 
-- ``updates``: one ``blockrl-train`` gradient step (``Trainer.update``: HER sample from a filled buffer of
-  ``encoder=state`` latents, critic step on both twins, actor step + soft target update every 2nd step) at
-  ``--batch-size``, actor + critic of each policy at ``--scale`` sizes; ``cpu_s_per_update`` is the process's
-  CPU time, robust to other jobs sharing the machine (wall-clock rates are not).
+- ``updates``: one ``blockrl-train`` gradient step (``run.updater.step()`` of :func:`blockrl.rl.run.make_run`: HER
+  sample from a filled buffer of ``encoder=state`` latents, critic step on both twins, actor step + soft target
+  update every 2nd step) at ``--batch-size``, actor + critic of each policy at ``--scale`` sizes;
+  ``ms_per_update`` is wall-clock, ``cpu_s_per_update`` the process's CPU time, robust to other jobs sharing the
+  machine (wall-clock rates are not).
+- ``flops_per_update``: its floating-point operations counted by ``torch.utils.flop_counter.FlopCounterMode``
+  (matmuls and attention, forward and backward; mean of a critic-only and a critic + actor step), also as
+  ``gflop_per_update``; ``gflops_reached`` is that work over the update's CPU time.
+- ``matmul_peak_gflops``: this CPU's float32 rate on ONE thread, measured in the same run on a large square matmul
+  (``--peak-size``, best of 3, CPU time); ``floor_ratio`` = an update's CPU time / (``flops_per_update`` / peak):
+  how many times slower than its bare arithmetic at peak the update runs (1 would be no overhead at all). CPU
+  seconds are thread-seconds, so the ratio compares alike whatever ``--threads`` is.
 - ``plain_td3``: the same TD3 step written in plain PyTorch on MLPs of the MLP policy's sizes, timed in the same
   run; each policy's ``cpu_ratio_to_plain_td3`` is its update's CPU time over this yardstick's.
 - ``her_sample``: ``HERReplayBuffer.sample(batch)`` alone (ms per batch).
-- ``gflop_per_update`` (``torch.utils.flop_counter``: matmuls and attention, forward and backward, averaged over a
-  critic-only and a critic + actor step) and ``fp32_matmul``: this CPU's float32 rate on a matmul of the attention
-  policies' shape (``[batch * 3 tokens, embed] x [embed, mlp_hidden]``); their quotient ``arithmetic_floor_ms`` is
-  what an update would cost if it did nothing but its arithmetic at that rate (no kernel or framework overhead).
+- ``fp32_matmul``: the float32 rate on a matmul of the attention policies' shape (``[batch * 3 tokens, embed] x
+  [embed, mlp_hidden]``); ``arithmetic_floor_ms`` = ``gflop_per_update`` at that rate (small matmuls reach less
+  than the peak, so this floor is the one the update's own shapes allow).
 - ``--policies`` entries may carry policy options after colons, e.g. ``bt:slot_tokens=all`` (``policy.slot_tokens=all``).
 - ``collection``: env steps/s of ``Collector`` over ``SerialEnv(n)`` of the rendering ``FrankaPushEnv`` (3 views)
   with the frozen image encoder (a randomly initialised block-slot SceneModel at ``--encoder-scale``) as the
@@ -39,9 +48,7 @@ def _compose(overrides):
 
     from hydra import compose, initialize_config_dir
 
-    import blockrl.cli.train as train_mod
-
-    conf = str(Path(train_mod.__file__).parents[1] / "conf")
+    conf = str(Path(blockrl.__file__).parent / "conf")
     with initialize_config_dir(config_dir=conf, version_base="1.3"):
         return compose("train", overrides=overrides)
 
@@ -56,37 +63,56 @@ def _timed(fn, n):
 def update_rates(policy, args) -> dict:
     from omegaconf import OmegaConf
 
-    from blockrl.cli.train import Trainer
+    from blockrl.rl.run import make_run
 
     name, *options = policy.split(":")
     cfg = OmegaConf.to_container(_compose([
         "encoder=state", f"policy={name}", f"env.num_objects={args.num_objects}", f"scale={args.scale}",
         "out=/tmp/blockrl-rl-throughput", f"rl.batch_size={args.batch_size}", "rl.num_envs=4", "wandb=false",
-        *(f"policy.{o}" for o in options)]), resolve=True)
-    tr = Trainer(cfg, "/tmp/blockrl-rl-throughput")
-    while tr.buffer.num_episodes < 16:  # random-action episodes fill the buffer
-        tr.buffer.extend(tr.env.rollout(tr.T, break_when_any_done=False))
-        tr.buffer.assembler.reset()
-    tr.update()
-    gflop = update_gflop(tr)
-    wall, cpu = _timed(tr.update, args.updates)
-    s_wall, s_cpu = _timed(lambda: tr.buffer.sample(args.batch_size), 20)
-    tr.env.close()
+        "device=cpu", *(f"policy.{o}" for o in options)]), resolve=True)
+    threads = torch.get_num_threads()
+    run = make_run(cfg, "/tmp/blockrl-rl-throughput")  # writes nothing: no training loop, no checkpoint
+    torch.set_num_threads(threads)  # TorchRL's batched envs change torch's thread count when they start or stop
+    while run.buffer.num_episodes < 16:  # random-action episodes fill the buffer
+        run.buffer.extend(run.env.rollout(run.task.horizon, break_when_any_done=False))
+        run.buffer.assembler.reset()
+    run.updater.step()
+    flops = update_flops(run)
+    wall, cpu = _timed(run.updater.step, args.updates)
+    s_wall, s_cpu = _timed(lambda: run.buffer.sample(args.batch_size), 20)
+    run.env.close()
+    torch.set_num_threads(threads)
     return {"policy": policy, "updates_per_s": 1 / wall, "ms_per_update": 1000 * wall,
-            "cpu_s_per_update": cpu, "gflop_per_update": gflop,
+            "cpu_s_per_update": cpu, "flops_per_update": flops, "gflop_per_update": flops / 1e9,
+            "gflops_reached": flops / cpu / 1e9,
             "her_sample_ms": 1000 * s_wall, "her_sample_cpu_ms": 1000 * s_cpu,
-            "actor_params": sum(p.numel() for p in tr.actor.parameters()),
-            "slots": [tr.layout.num_slots, tr.layout.slot_dim]}
+            "actor_params": sum(p.numel() for p in run.actor.parameters()),
+            "slots": [run.layout.num_slots, run.layout.slot_dim]}
 
 
-def update_gflop(tr) -> float:
-    """Floating-point work of one ``Trainer.update`` (mean of a critic-only and a critic + actor step), in GFLOP."""
+def update_flops(run) -> float:
+    """Floating-point operations of one TD3 update (mean of a critic-only and a critic + actor step)."""
     from torch.utils.flop_counter import FlopCounterMode
 
+    delay = int(run.rl["policy_delay"])
     with FlopCounterMode(display=False) as counter:
-        for _ in range(int(tr.rl["policy_delay"])):
-            tr.update()
-    return counter.get_total_flops() / int(tr.rl["policy_delay"]) / 1e9
+        for _ in range(delay):
+            run.updater.step()
+    return counter.get_total_flops() / delay
+
+
+def matmul_peak(size: int) -> dict:
+    """GFLOP/s of a ``size x size`` float32 matmul on one thread (best of 3 CPU-timed calls, after a warm-up):
+    the arithmetic peak the updates are measured against."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        a, b = torch.randn(size, size), torch.randn(size, size)
+        torch.mm(a, b)
+        best = min(_timed(lambda: torch.mm(a, b), 1)[1] for _ in range(3))
+    finally:
+        torch.set_num_threads(threads)
+    return {"size": size, "threads": 1, "gflops": 2 * size ** 3 / best / 1e9}
 
 
 def fp32_matmul_rate(args) -> dict:
@@ -163,7 +189,8 @@ def collection_rates(args) -> dict:
 
     from blockrl.encoders.scene_model import build_scene_model
     from blockrl.policies import get_policy
-    from blockrl.cli.train import ExplorationPolicy, make_env
+    from blockrl.rl.envs import make_env
+    from blockrl.rl.exploration import ExplorationPolicy
 
     cfg = _compose(["encoder=blockslot", f"scale={args.encoder_scale}", f"env.num_objects={args.num_objects}",
                     "policy=eit", "out=/tmp/blockrl-rl-throughput"])
@@ -208,21 +235,28 @@ def main() -> None:
     ap.add_argument("--envs", type=int, default=2)
     ap.add_argument("--iters", type=int, default=2)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--peak-size", type=int, default=2048, help="side of the square matmul of matmul_peak_gflops")
     ap.add_argument("--skip-collection", action="store_true")
     ap.add_argument("--policies", default="mlp,eit,bt")
     args = ap.parse_args()
+    if min(args.batch_size, args.updates, args.peak_size) < 1:
+        ap.error("--batch-size, --updates and --peak-size must be >= 1")
     library_logs_to_stderr()  # stdout carries the one JSON object only
     torch.set_num_threads(args.threads)
     warnings.simplefilter("ignore")
     out = {"benchmark": "rl_throughput", "machine": machine_info(), "batch_size": args.batch_size,
-           "num_objects": args.num_objects, "policy_scale": args.scale,
+           "num_objects": args.num_objects, "policy_scale": args.scale, "threads": args.threads,
            "updates": [update_rates(p, args) for p in args.policies.split(",")]}
     plain = plain_td3_rates(args)
     out["plain_td3"] = plain
     out["fp32_matmul"] = rate = fp32_matmul_rate(args)
-    for row in out["updates"]:  # the framework's cost over the bare step (the issue's target: MLP within 1.5x)
+    out["matmul_peak"] = peak = matmul_peak(args.peak_size)
+    out["matmul_peak_gflops"] = peak["gflops"]
+    for row in out["updates"]:  # the framework's cost over the bare step (target: the MLP update within 1.5x)
         row["cpu_ratio_to_plain_td3"] = row["cpu_s_per_update"] / plain["cpu_s_per_update"]
         row["arithmetic_floor_ms"] = 1000 * row["gflop_per_update"] / rate["gflops"]
+        row["matmul_peak_gflops"] = peak["gflops"]
+        row["floor_ratio"] = row["cpu_s_per_update"] / (row["flops_per_update"] / (peak["gflops"] * 1e9))
     if not args.skip_collection:
         out["collection"] = collection_rates(args)
     out["load_avg_1min_end"] = os.getloadavg()[0]
