@@ -29,9 +29,15 @@ def _choices(name):
 
 def test_every_entry_point_has_a_console_script():
     pyproject = (CONF.parents[1] / "pyproject.toml").read_text()
+    import importlib
+
+    from blockrl.utils import cli
+
     for name in ENTRY_POINTS:
-        assert f"blockrl.cli.{name}:main" in pyproject, name
-        assert (CONF.parent / "cli" / f"{name}.py").is_file(), name
+        assert f'blockrl-{name} = "blockrl.utils.cli:{name}"' in pyproject, name
+        assert callable(cli.COMMANDS[name]), name
+        module = importlib.import_module(f"blockrl.cli.{name}")  # the light entry point runs this module's main
+        assert callable(module.main), name
 
 
 @pytest.mark.parametrize("scale", SCALES)

@@ -268,7 +268,7 @@ def test_init_from_a_flat_critic_starts_a_per_object_critic_as_its_term(full_run
 
 
 def test_resume_is_exact(full_run, tmp_path):
-    """Also after other Trainers were dropped: their envs' close (at garbage collection) raises torch's thread
+    """Also after other runs were dropped: their envs' close (at garbage collection) raises torch's thread
     count, which changes float reductions; a run uses its configured ``threads``."""
     full = full_run[0]
     torch.set_num_threads(2)

@@ -7,7 +7,7 @@
 Data order is a pure function of ``(seed, step, rank)``: scene indices come from a per-epoch permutation and
 the loader's view/ray sampling runs under a per-step RNG seed. Together with the saved model, optimizer,
 scheduler and RNG states this makes ``resume=true`` continue bit-exactly. ``data=synthetic`` trains on the
-analytic scenes of :mod:`blockrl.encoders.synthetic` (smoke tests, no dataset needed).
+analytic scenes of :mod:`blockrl.data.synthetic` (smoke tests, no dataset needed).
 
 The encoder is ``hydra.utils.instantiate(cfg.encoder)`` (``name``, ``checkpoint`` and ``layout`` are blockrl's keys,
 not the constructor's), so an encoder class of one's own trains here when its config is found, e.g. through

@@ -11,4 +11,3 @@ table_height: 0.0            # table top is z = 0 in FrankaPushEnv; used for goa
 identity: index              # non-position blocks: index (object i's one-hot tag, constant), factors (one-hot
                              # attributes), none (zeros); see blockrl/encoders/state.py for why index
 visible_objects: null        # objects the policy sees (the first N; the rest are zero slots); null: all
-layout: null                 # an analysis output (blockrl-analyze out=) whose layout.json replaces the encoder's
