@@ -229,6 +229,10 @@ def _main(cfg) -> dict:
     write_metrics(out, {"summary": summary, "episodes": int(c["episodes"]), "seeds": seeds * len(runs),
                         "encoder": kind, "table_md": str(out / "eval.md")})
     print(table)
+    id_cell = summary.get(next(iter(env_settings)), {}).get(view_settings[0], {})
+    sr = id_cell.get("success_rate")
+    score = f", {next(iter(env_settings))}/{view_settings[0]} success {sr['mean']:.3f} +- {sr['std']:.3f}" if sr else ""
+    print(f"[blockrl-eval] {len(cells)} cells ({len(runs)} run(s) x {seeds} seed(s)){score} -> {out / 'eval.md'}")
     return result
 
 

@@ -394,10 +394,8 @@ def _resume(run: _Run) -> int:
     path = run.ckpt_path
     if not bool(run.cfg.resume):
         return 0
-    if not path.exists():
-        if run.main:
-            print(f"[blockrl-pretrain] resume=true but {path} does not exist: starting from scratch")
-        return 0
+    if not path.exists():  # blockrl-pretrain refuses this before any work; a library caller gets the same answer
+        raise FileNotFoundError(f"resume=true but {path} does not exist: nothing to resume")
     state = load_checkpoint(path, map_location=run.device)
     if not _same_config(state.get("config"), run.spec, run.model):
         raise ValueError(f"resume: {path} was trained with another encoder config; use a new out= or "
@@ -530,7 +528,10 @@ def run(cfg: DictConfig) -> dict:
 
 def job(cfg: DictConfig) -> None:
     try:
-        run(cfg)
+        m = run(cfg)
+        if m:  # rank 0
+            scores = "  ".join(f"{k} {m[k]:.3f}" for k in ("psnr", "fg_ari", "fg_ari_objects") if k in m)
+            print(f"[blockrl-pretrain] {m['status']}: step {m['step']}  {scores} -> {m['checkpoint']}")
     except NonFiniteLossError as e:
         print(f"[blockrl-pretrain] {e}")
         raise SystemExit(1)
