@@ -16,7 +16,6 @@ any spread here is the critic's own.
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 from pathlib import Path
 
@@ -24,9 +23,11 @@ import blockrl  # noqa: F401  (MUJOCO_GL, import order)
 import torch
 
 from blockrl.encoders.state import StateEncoder
+from blockrl.rl.checkpoint import resume_run
 from blockrl.rl.diagnostics import critic_nuisance
-from blockrl.cli.train import Trainer
+from blockrl.rl.run import make_run
 from blockrl.utils.io import load_checkpoint
+from offline_replay_td3 import run_config  # benchmarks/, beside this script
 from blockrl.utils.logging import library_logs_to_stderr
 from blockrl.utils.machine import machine_info
 
@@ -46,11 +47,13 @@ def main() -> None:
     if not (run / "checkpoint.pt").exists():
         raise SystemExit(f"--run {run}: no blockrl-train checkpoint.pt there")
     ckpt = load_checkpoint(run / "checkpoint.pt")
-    cfg = copy.deepcopy(ckpt["config"])
+    cfg = run_config(ckpt["config"])
     cfg["rl"].update(num_envs=1)
-    trainer = Trainer(cfg, run)
-    trainer.load()
-    enc = trainer.encoder
+    source = make_run(cfg, run)
+    resume_run(source)  # the run's networks, normaliser and replay; nothing is written
+    source.env.close()
+    torch.set_num_threads(1)  # TorchRL's batched envs change torch's thread count when they stop
+    enc = source.encoder
     if not isinstance(enc, StateEncoder) or enc.num_objects < 2:
         raise SystemExit(f"--run {run}: needs an encoder=state run with 2+ objects")
     k = enc.num_objects
@@ -58,14 +61,14 @@ def main() -> None:
     if not 1 <= obj <= k:
         raise SystemExit(f"--object {obj}: the run has objects 1..{k}")
     gen = torch.Generator().manual_seed(args.seed)
-    episodes = trainer.buffer.storage.get(torch.arange(len(trainer.buffer.storage))).reshape(-1)
+    episodes = source.buffer.storage.get(torch.arange(len(source.buffer.storage))).reshape(-1)
     obs = episodes[torch.randint(0, episodes.shape[0], (args.states,), generator=gen)].select("slots", "goal_slots")
     center, scale = enc.position_center[:2], enc.position_scale
     env = cfg["env"]
     low, high = (env["spawn_x"][0], env["spawn_y"][0]), (env["spawn_x"][1], env["spawn_y"][1])
-    out = critic_nuisance(trainer.loss, obs, trainer.layout.objects[obj - 1], lambda m: (m - center) * scale,
+    out = critic_nuisance(source.loss, obs, source.layout.objects[obj - 1], lambda m: (m - center) * scale,
                           lambda x: x / scale + center, low, high, clearance=args.clearance,
-                          relocations=args.relocations, normalizer=trainer.normalizer, generator=gen)
+                          relocations=args.relocations, normalizer=source.normalizer, generator=gen)
     print(json.dumps({"benchmark": "critic_nuisance", "machine": machine_info(), "run": str(run),
                       "frames": ckpt["state"]["frames"], "object": obj, "states": args.states,
                       "policy": {k_: v for k_, v in cfg["policy"].items() if k_ != "_target_"}, **out}))

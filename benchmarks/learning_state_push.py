@@ -2,14 +2,18 @@
 2 objects by default); prints ONE JSON object.
 
     nice -n 10 .venv/bin/python benchmarks/learning_state_push.py --out runs/bench-learning --minutes 80
+    nice -n 10 .venv/bin/python benchmarks/learning_state_push.py --out runs/bench-learning --minutes 80 --resume
     .venv/bin/python benchmarks/learning_state_push.py --tasks mlp:1 --minutes 30 --out runs/bench-mlp
     .venv/bin/python benchmarks/learning_state_push.py --tasks eit:2:critic_form=per_object rl.reward_scale=10.24
 
 Each task is a normal ``blockrl-train`` run (``OUT/<policy>-k<objects>[-<key>-<value>...]``: checkpoint, train.csv,
-metrics.json; ``POLICY:OBJECTS:KEY=VALUE`` adds ``policy.KEY=VALUE`` to that run only, trailing overrides go to all;
-resumable with ``--resume``) in its own process with one torch thread, ``--jobs`` of them side by side. A run stops
-at ``--frames`` (default: the scale's), when an evaluation reaches ``--target`` success (``rl.stop_success``;
-default 0.9 for 1 object and 0.7 for 2 or more), or at ``--minutes`` (``rl.max_minutes``). The JSON reports,
+metrics.json; ``POLICY:OBJECTS:KEY=VALUE`` adds ``policy.KEY=VALUE`` to that run only, trailing overrides go to all)
+in its own process with one torch thread, ``--jobs`` of them side by side. As ``blockrl-train`` does, the benchmark
+refuses a task folder that already holds a run unless ``--resume`` (continue the runs with a ``checkpoint.pt``; one
+that stopped before its first checkpoint starts again) or ``--overwrite`` (replace them) says what to do, and it
+refuses before launching anything. A run stops at ``--frames`` (default: the scale's), when an evaluation reaches
+``--target`` success (``rl.stop_success``; default 0.9 for 1 object and 0.7 for 2 or more), or at ``--minutes``
+(``rl.max_minutes``). The JSON reports,
 per task: the evaluation success rate (deterministic actor, ``rl.eval_episodes`` goals on the ID/train split)
 at every evaluation and at each multiple of 10k env steps (the last evaluation at or before it), and the env
 steps and minutes at which the target was first reached (``null`` if not reached).
@@ -31,6 +35,7 @@ import time
 from pathlib import Path
 from typing import NamedTuple
 
+from blockrl.utils.io import run_tool
 from blockrl.utils.machine import machine_info
 
 
@@ -78,7 +83,7 @@ def hold_command(run: Path, command: list[str], hold_frames: int) -> list[str] |
     metrics = json.loads((run / "metrics.json").read_text()) if (run / "metrics.json").exists() else {}
     if hold_frames <= 0 or not str(metrics.get("status", "")).startswith("reached"):
         return None
-    keep = [c for c in command if not c.startswith(("rl.stop_success=", "frames=", "resume="))]
+    keep = [c for c in command if not c.startswith(("rl.stop_success=", "frames=", "resume=", "overwrite="))]
     return [*keep, f"frames={int(metrics['frames']) + hold_frames}", "rl.stop_success=null", "resume=true"]
 
 
@@ -110,7 +115,58 @@ def parse_tasks(spec: str) -> list[Task]:
     return tasks
 
 
-def main() -> None:
+def start_flags(run: Path, resume: bool, overwrite: bool) -> list[str] | None:
+    """The ``blockrl-train`` flags that start task folder ``run`` as asked, or None where none may: a folder that
+    holds a run is only written with ``resume=true`` (it has a ``checkpoint.pt``) or ``overwrite=true``."""
+    if resume and (run / "checkpoint.pt").is_file():
+        return ["resume=true"]
+    if run_tool(run) is None:
+        return []
+    return ["overwrite=true"] if resume or overwrite else None  # resume: no checkpoint to continue, start again
+
+
+def train_commands(args, out: Path, tasks: list[Task], target: dict) -> dict[Task, list[str]]:
+    """Each task's ``blockrl-train`` command; exits naming the task folders it may not write into."""
+    commands, refused = {}, []
+    for t in tasks:
+        flags = start_flags(out / t.name, args.resume, args.overwrite)
+        if flags is None:
+            refused.append(str(out / t.name))
+        frames = [f"frames={args.frames}"] if args.frames else []
+        commands[t] = [
+            sys.executable, "-m", "blockrl.cli.train", "encoder=state", f"policy={t.policy}",
+            f"env.num_objects={t.objects}", f"scale={args.scale}", *frames, f"out={out / t.name}",
+            f"rl.stop_success={target[t]}", f"rl.max_minutes={args.minutes}", "wandb=false", "progress=false",
+            "threads=1", *(flags or []), *(f"policy.{o}" for o in t.options), *args.overrides]
+    if refused and not args.summarize:
+        raise SystemExit(f"{', '.join(refused)}: already hold{'s' if len(refused) == 1 else ''} a blockrl-train "
+                         "run; pass --resume to continue, --overwrite to replace, or choose another --out")
+    return commands
+
+
+def launch(tasks: list[Task], commands: dict, out: Path, jobs: int, hold_frames: int) -> dict[Task, int]:
+    """Run the commands, ``jobs`` at a time (each logging to ``OUT/<task>.log``); a run that stopped at its target
+    is resumed for ``hold_frames`` more (its entry in ``commands`` becomes that resume). Returns the exit codes."""
+    codes, running, pending = {}, {}, [(task, commands[task], "w") for task in tasks]
+    while pending or running:
+        while pending and len(running) < max(1, jobs):
+            task, command, mode = pending.pop(0)
+            log = open(out / f"{task.name}.log", mode)
+            running[task] = (subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT), log)
+        time.sleep(0.5)
+        for task, (proc, log) in list(running.items()):
+            if proc.poll() is not None:
+                codes[task] = proc.returncode
+                log.close()
+                del running[task]
+                hold = hold_command(out / task.name, commands[task], hold_frames)
+                if proc.returncode == 0 and hold is not None:
+                    commands[task] = hold  # reported as the command that continues the run
+                    pending.append((task, hold, "a"))
+    return codes
+
+
+def parse_args(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="runs/bench-learning")
     ap.add_argument("--tasks", default="mlp:1,eit:1,bt:1,eit:2,bt:2",
@@ -124,40 +180,27 @@ def main() -> None:
     ap.add_argument("--hold-frames", type=int, default=0,
                     help="after a run reaches the target, train it on for this many env steps (0: stop there)")
     ap.add_argument("--scale", default="small")
-    ap.add_argument("--resume", action="store_true", help="continue the runs already in --out")
+    ap.add_argument("--resume", action="store_true",
+                    help="continue the runs already in --out (a run without a checkpoint.pt starts again)")
+    ap.add_argument("--overwrite", action="store_true", help="replace the runs already in --out")
     ap.add_argument("--summarize", action="store_true",
                     help="launch nothing: print the JSON of the runs already in --out (e.g. ones still going)")
     ap.add_argument("overrides", nargs="*", help="extra blockrl-train overrides, e.g. rl.batch_size=256")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
+    if args.resume and args.overwrite:
+        ap.error("--resume and --overwrite: choose one (continue the runs, or replace them)")
+    return args
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     tasks = parse_tasks(args.tasks)
     target = {t: args.target if args.target is not None else (0.9 if t.objects == 1 else 0.7) for t in tasks}
-    commands = {}
-    for t in tasks:
-        frames = [f"frames={args.frames}"] if args.frames else []
-        commands[t] = [
-            sys.executable, "-m", "blockrl.cli.train", "encoder=state", f"policy={t.policy}",
-            f"env.num_objects={t.objects}", f"scale={args.scale}", *frames, f"out={out / t.name}",
-            f"rl.stop_success={target[t]}", f"rl.max_minutes={args.minutes}", "wandb=false", "progress=false",
-            "threads=1", f"resume={str(args.resume).lower()}", *(f"policy.{o}" for o in t.options), *args.overrides]
+    commands = train_commands(args, out, tasks, target)
+    out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
-    codes, running, pending = {}, {}, [] if args.summarize else [(task, commands[task], "w") for task in tasks]
-    while pending or running:
-        while pending and len(running) < max(1, args.jobs):
-            task, command, mode = pending.pop(0)
-            log = open(out / f"{task.name}.log", mode)
-            running[task] = (subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT), log)
-        time.sleep(2)
-        for task, (proc, log) in list(running.items()):
-            if proc.poll() is not None:
-                codes[task] = proc.returncode
-                log.close()
-                del running[task]
-                hold = hold_command(out / task.name, commands[task], args.hold_frames)
-                if proc.returncode == 0 and hold is not None:
-                    commands[task] = hold  # reported as the command that continues the run
-                    pending.append((task, hold, "a"))
+    codes = {} if args.summarize else launch(tasks, commands, out, args.jobs, args.hold_frames)
     result = {"benchmark": "learning_state_push", "machine": machine_info(), "scale": args.scale,
               "overrides": args.overrides,
               "wall_minutes": None if args.summarize else round((time.time() - t0) / 60, 2)}
@@ -172,6 +215,7 @@ def main() -> None:
     if not args.summarize:
         (out / "learning_state_push.json").write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result))
+    return result
 
 
 if __name__ == "__main__":

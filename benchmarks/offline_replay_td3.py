@@ -23,12 +23,14 @@ import blockrl  # noqa: F401  (MUJOCO_GL, import order)
 import torch
 
 from blockrl.policies.factory import BT_CRITICS, POLICIES
-from blockrl.cli.train import Trainer
+from blockrl.rl.envs import per_objects
+from blockrl.rl.hooks import EvalHook
+from blockrl.rl.run import make_run
 from blockrl.utils.io import load_checkpoint
 from blockrl.utils.logging import library_logs_to_stderr
 from blockrl.utils.machine import machine_info
 
-SIZE_KEYS = ("embed_dim", "num_heads", "mlp_hidden", "head_layers")
+SIZE_KEYS = ("embed_dim", "num_heads", "mlp_hidden", "head_layers", "num_layers")
 
 
 def policy_config(source: dict, name: str, critic: str | None) -> dict:
@@ -42,6 +44,73 @@ def policy_config(source: dict, name: str, critic: str | None) -> dict:
             raise ValueError(f"--critic applies to policies with a policy.critic option (bt); not to {name}")
         cfg["critic"] = critic
     return cfg
+
+
+def default_rl() -> dict:
+    """The ``rl`` section of ``conf/train.yaml`` as composed now (``encoder=state``)."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    with initialize_config_dir(config_dir=str(Path(blockrl.__file__).parent / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=["out=unused", "encoder=state"])
+    return OmegaConf.to_container(cfg.rl, resolve=True)
+
+
+def run_config(config: dict) -> dict:
+    """A ``blockrl-train`` checkpoint's config as :func:`blockrl.rl.run.make_run` reads it now.
+
+    Runs written before the env owned the horizon and the success radius kept them as ``rl.horizon`` (which
+    overrode the env's) and ``rl.success_radius``: they move to ``env.horizon`` / ``env.success_radius``. ``rl``
+    keys added since the run take today's defaults (named on stderr)."""
+    cfg = copy.deepcopy(config)
+    rl, env = cfg["rl"], cfg.setdefault("env", {})
+    horizon = rl.pop("horizon", None)
+    if horizon is not None:
+        env["horizon"] = int(per_objects(horizon, int(env.get("num_objects", 1)), "rl.horizon"))
+    if "success_radius" in rl:
+        env["success_radius"] = float(rl.pop("success_radius"))
+    missing = {k: v for k, v in default_rl().items() if k not in rl}
+    if missing:
+        print(f"[{Path(sys.argv[0]).stem}] rl keys the run predates, at today's defaults: {missing}", file=sys.stderr)
+        rl.update(missing)
+    return cfg
+
+
+def offline_run(run: Path, args):
+    """``(RLRun of fresh --policy networks on the run's replay and normaliser, the source checkpoint)``."""
+    ckpt = load_checkpoint(run / "checkpoint.pt")
+    cfg = run_config(ckpt["config"])
+    cfg["policy"] = policy_config(cfg["policy"], args.policy, args.critic)
+    cfg["seed"] = args.seed
+    cfg["rl"].update(num_envs=1, eval_episodes=args.eval_episodes)
+    offline = make_run(cfg, run / f"offline-{args.policy}")  # writes nothing: out is only a name here
+    replay = load_checkpoint(run / ckpt["replay_file"])
+    offline.buffer.load_state_dict(replay["buffer"])
+    if offline.normalizer is not None:
+        offline.normalizer.load_state_dict(ckpt["normalizer"])
+    return offline, ckpt
+
+
+def train_offline(offline, args) -> list[dict]:
+    """``--updates`` TD3 updates, the deterministic actor evaluated every ``--eval-every`` and after the last."""
+    rl = offline.rl
+    evaluation = EvalHook(0, rl["eval_episodes"], rl["eval_envs"], offline.task.frames)
+    curve, t0 = [], time.time()
+    try:
+        for u in range(1, args.updates + 1):
+            out = offline.updater.step()
+            if u % args.eval_every == 0 or u == args.updates:
+                m = evaluation.evaluate(offline)
+                torch.set_num_threads(args.threads)  # TorchRL's batched envs change it when they start or stop
+                curve.append({"updates": u, "success_rate": m["success_rate"], "avg_obj_dist": m["avg_obj_dist"],
+                              "q_pred": float(out["q_pred"]), "td_error": float(out["critic/td_error"]),
+                              "minutes": round((time.time() - t0) / 60, 2)})
+                print(json.dumps(curve[-1]), file=sys.stderr, flush=True)  # progress; stdout: one JSON
+    finally:
+        evaluation.close()
+        offline.env.close()
+        torch.set_num_threads(args.threads)
+    return curve
 
 
 def main() -> None:
@@ -63,31 +132,14 @@ def main() -> None:
     run = Path(args.run)
     if not (run / "checkpoint.pt").exists():
         raise SystemExit(f"--run {run}: no blockrl-train checkpoint.pt there")
-    ckpt = load_checkpoint(run / "checkpoint.pt")
-    cfg = copy.deepcopy(ckpt["config"])
-    cfg["policy"] = policy_config(cfg["policy"], args.policy, args.critic)
-    cfg["seed"] = args.seed
-    cfg["rl"].update(num_envs=1, eval_episodes=args.eval_episodes)
-    trainer = Trainer(cfg, run / f"offline-{args.policy}")  # never saved: out is only a name here
-    replay = load_checkpoint(run / ckpt["replay_file"])
-    trainer.buffer.load_state_dict(replay["buffer"])
-    if trainer.normalizer is not None:
-        trainer.normalizer.load_state_dict(ckpt["normalizer"])
-
-    curve, t0 = [], time.time()
-    for u in range(1, args.updates + 1):
-        out = trainer.update()
-        if u % args.eval_every == 0 or u == args.updates:
-            m = trainer.evaluate()
-            curve.append({"updates": u, "success_rate": m["success_rate"], "avg_obj_dist": m["avg_obj_dist"],
-                          "q_pred": float(out["q_pred"]), "td_error": float(out["critic/td_error"]),
-                          "minutes": round((time.time() - t0) / 60, 2)})
-            print(json.dumps(curve[-1]), file=sys.stderr, flush=True)  # progress; stdout: one JSON
+    offline, ckpt = offline_run(run, args)
+    torch.set_num_threads(args.threads)  # TorchRL's batched envs change torch's thread count when they start
+    curve = train_offline(offline, args)
     print(json.dumps({"benchmark": "offline_replay_td3", "machine": machine_info(), "run": str(run),
                       "source_frames": ckpt["state"]["frames"],
-                      "replay_transitions": len(trainer.buffer), "policy": cfg["policy"], "seed": args.seed,
-                      "updates": args.updates, "best_success": max(c["success_rate"] for c in curve),
-                      "curve": curve}))
+                      "replay_transitions": len(offline.buffer), "policy": offline.cfg["policy"],
+                      "seed": args.seed, "updates": args.updates,
+                      "best_success": max(c["success_rate"] for c in curve), "curve": curve}))
 
 
 if __name__ == "__main__":

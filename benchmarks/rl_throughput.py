@@ -23,7 +23,8 @@ sampling time, collection steps/s through the image encoder; prints ONE JSON obj
 - ``fp32_matmul``: the float32 rate on a matmul of the attention policies' shape (``[batch * 3 tokens, embed] x
   [embed, mlp_hidden]``); ``arithmetic_floor_ms`` = ``gflop_per_update`` at that rate (small matmuls reach less
   than the peak, so this floor is the one the update's own shapes allow).
-- ``--policies`` entries may carry policy options after colons, e.g. ``bt:slot_tokens=all`` (``policy.slot_tokens=all``).
+- ``--policies`` entries may carry policy options after colons, e.g. ``bt:slot_tokens=all``
+  (``policy.slot_tokens=all``).
 - ``collection``: env steps/s of ``Collector`` over ``SerialEnv(n)`` of the rendering ``FrankaPushEnv`` (3 views)
   with the frozen image encoder (a randomly initialised block-slot SceneModel at ``--encoder-scale``) as the
   ``EncoderTransform``, the EIT actor with exploration noise as the policy; and the same env without encoder.

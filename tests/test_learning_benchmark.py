@@ -1,5 +1,6 @@
 """benchmarks/learning_state_push.py's bookkeeping: the per-10k curve, the first hit, what follows it
-(``after_target``), and the resume command ``--hold-frames`` launches after a run stopped at its target."""
+(``after_target``), the resume command ``--hold-frames`` launches after a run stopped at its target, the flags that
+start a task folder under blockrl-train's output guard, and a tiny benchmark run continued with ``--resume``."""
 from __future__ import annotations
 
 import importlib.util
@@ -32,7 +33,7 @@ def test_summary_finds_the_first_hit_and_what_comes_after_it():
 
 def test_hold_command_resumes_only_a_run_that_stopped_at_its_target(tmp_path):
     cmd = ["python", "-m", "blockrl.cli.train", "policy=mlp", "frames=100000", "rl.stop_success=0.9",
-           "resume=false", "threads=1"]
+           "overwrite=true", "threads=1"]  # a replaced run: its hold resumes it, which overwrite=true would refuse
     (tmp_path / "metrics.json").write_text(json.dumps({"status": "reached eval success 0.922 >= 0.9",
                                                        "frames": 60_000}))
     hold = bench.hold_command(tmp_path, cmd, 30_000)
@@ -59,3 +60,70 @@ def test_task_options_become_that_runs_policy_overrides():
     for bad in ("eit", "eit:two", "eit:2:per_object", "eit:2:=x"):
         with pytest.raises(SystemExit, match=repr(bad)):
             bench.parse_tasks(bad)
+
+
+def _a_run(folder: Path, checkpoint: bool = True) -> dict:
+    """A folder holding a blockrl-train run (its marker, and ``checkpoint.pt`` + ``metrics.json`` once it has
+    them); returns every file's bytes."""
+    folder.mkdir(parents=True)
+    (folder / ".blockrl-run").write_text(json.dumps({"tool": "train"}))
+    (folder / "train.csv").write_text("frames,eval/success_rate\n60,0.5\n")
+    if checkpoint:
+        (folder / "checkpoint.pt").write_bytes(b"weights")
+        (folder / "metrics.json").write_text(json.dumps({"status": "done", "frames": 60}))
+    return {p.name: p.read_bytes() for p in folder.iterdir()}
+
+
+@pytest.mark.parametrize("held, resume, overwrite, flags", [
+    (None, False, False, []), (None, True, False, []), (None, False, True, []),
+    ("finished", False, False, None), ("finished", True, False, ["resume=true"]),
+    ("finished", False, True, ["overwrite=true"]),
+    ("started", True, False, ["overwrite=true"]),  # nothing to resume: it starts again
+    ("started", False, False, None)])
+def test_start_flags_are_what_blockrl_train_s_output_guard_accepts(tmp_path, held, resume, overwrite, flags):
+    from blockrl.utils.errors import OutputError
+    from blockrl.utils.io import guard_out
+
+    run = tmp_path / "mlp-k1"
+    if held:
+        _a_run(run, checkpoint=held == "finished")
+    assert bench.start_flags(run, resume, overwrite) == flags
+    guard = lambda f: guard_out(run, "train", resume="resume=true" in f, overwrite="overwrite=true" in f,
+                                resume_file="checkpoint.pt")
+    if flags is None:
+        with pytest.raises(OutputError, match="pass resume=true to continue it or overwrite=true"):
+            guard([])
+    else:
+        guard(flags)  # blockrl-train starts with them
+    if held == "started":
+        with pytest.raises(OutputError, match="nothing to resume"):
+            guard(["resume=true"])
+
+
+def test_a_folder_holding_a_run_is_refused_before_anything_starts(tmp_path, capsys):
+    before = _a_run(tmp_path / "mlp-k1")
+    with pytest.raises(SystemExit, match=r"mlp-k1: already holds a blockrl-train run; pass --resume to continue, "
+                                         r"--overwrite to replace"):
+        bench.main(["--out", str(tmp_path), "--tasks", "mlp:1,eit:1", "--scale", "tiny"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mlp-k1"]  # no log, no JSON, no eit-k1
+    assert {p.name: p.read_bytes() for p in (tmp_path / "mlp-k1").iterdir()} == before
+    assert capsys.readouterr().out == ""
+    with pytest.raises(SystemExit):
+        bench.parse_args(["--resume", "--overwrite"])
+
+
+@pytest.mark.slow
+def test_a_tiny_benchmark_runs_and_resume_continues_its_run(tmp_path, capsys):
+    """Two real blockrl-train processes (scale=tiny, one collection round each; about 30 s on a loaded 2-core
+    machine): the second continues the first."""
+    args = ["--out", str(tmp_path), "--tasks", "mlp:1", "--scale", "tiny", "--jobs", "1", "rl.eval_episodes=2"]
+    first = bench.main([*args, "--frames", "60"])["mlp-k1"]
+    assert (first["exit_code"], first["status"], first["frames"]) == (0, "done", 60), first
+    assert "resume=true" not in first["command"] and [e["frames"] for e in first["evals"]] == [60]
+    resumed = bench.main([*args, "--frames", "120", "--resume"])["mlp-k1"]
+    assert (resumed["exit_code"], resumed["status"], resumed["frames"]) == (0, "done", 120), resumed
+    assert "resume=true" in resumed["command"]
+    assert [e["frames"] for e in resumed["evals"]] == [60, 120]  # the same train.csv, continued
+    assert "resumed from" in (tmp_path / "mlp-k1.log").read_text()
+    written = json.loads((tmp_path / "learning_state_push.json").read_text())
+    assert written["mlp-k1"]["frames"] == 120 and json.loads(capsys.readouterr().out.splitlines()[-1]) == written
