@@ -136,3 +136,11 @@ def test_closing_line_names_the_result_and_a_run_without_updates():
     m.update(updates=30, final_eval={"success_rate": 0.5}, best_eval_success=0.75)
     assert closing_line("runs/x", m) == ("[blockrl-train] done: 60 frames, 30 updates, eval success 0.500 "
                                          "(best 0.750) -> runs/x")
+
+
+def test_checkpoints_from_before_the_split_name_the_estimator_buffers_as_today():
+    from blockrl.rl.checkpoint import current_loss_keys
+
+    old = {"_value_estimator.estimator.gamma": torch.tensor(0.98), "actor_network_params.module.w": torch.ones(2)}
+    assert current_loss_keys(old).keys() == {"_value_estimator.gamma", "actor_network_params.module.w"}
+    assert current_loss_keys(current_loss_keys(old)) == current_loss_keys(old)

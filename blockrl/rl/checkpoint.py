@@ -60,6 +60,13 @@ def checkpoint_frame(out: Path):
     return load_checkpoint(path)["state"]["frames"] if path.exists() else None
 
 
+def current_loss_keys(state: dict) -> dict:
+    """A loss state in today's key names: runs written before the clamped TD(0) estimator became a subclass stored
+    its buffers under ``_value_estimator.estimator.`` (a wrapper module); the tensors are the same."""
+    old = "_value_estimator.estimator."
+    return {("_value_estimator." + k[len(old):] if k.startswith(old) else k): v for k, v in state.items()}
+
+
 def check_networks_fit(loss, state: dict, what: str) -> None:
     """Raise unless ``state`` (a checkpoint's loss state) has exactly this run's tensors and shapes.
 
@@ -86,6 +93,7 @@ def resume_run(run) -> bool:
     if not path.exists():
         return False
     ckpt = load_checkpoint(path)
+    ckpt["loss"] = current_loss_keys(ckpt["loss"])
     check_networks_fit(run.loss, ckpt["loss"], f"resume from {path}")
     _check_same_normalizer(ckpt, run, str(path), "resume with the same setting")
     replay = load_checkpoint(run.out / ckpt["replay_file"])
@@ -129,7 +137,7 @@ def warm_start(run, source, init_normalizer: str = "all") -> None:
     ours = (run.cfg.get("policy") or {}).get("_target_")
     if theirs and ours and theirs != ours:
         raise ValueError(f"init_from={source} was trained with policy {theirs}; this run uses {ours}")
-    state = ckpt["loss"]
+    state = current_loss_keys(ckpt["loss"])
     if any(".module.term." in k for k in run.loss.state_dict()) and not any(".module.term." in k for k in state):
         state = {flat_critic_as_term(k): v for k, v in state.items()}
     check_networks_fit(run.loss, state, f"init_from={source}")
