@@ -14,6 +14,7 @@ from masked_block_gru import MaskedDenseBlockGRU  # benchmarks/ (on sys.path via
 from blockrl.encoders.block_slot import BlockSlotUpdate, GroupGRU
 from blockrl.encoders.decoder import MixtureDecoder, build_decoder, mix_broadcast, mix_einsum
 from blockrl.data.synthetic import SyntheticScenes
+from blockrl.utils.io import load_checkpoint
 from pathlib import Path
 
 CONF = str(Path(blockrl.__file__).parent / "conf")
@@ -372,7 +373,7 @@ def test_checkpoint_roundtrip_and_errors(tmp_path, scenes):
     with pytest.raises(ValueError, match=r"bad\.pt"):  # a ValueError naming the file (blockrl.utils.io)
         load_scene_model(bad)
     # another model's weights under this config
-    state = torch.load(path, weights_only=True)
+    state = load_checkpoint(path)
     state["config"] = {**state["config"], "slot_dim": 32}
     torch.save(state, tmp_path / "mismatch.pt")
     with pytest.raises(ValueError, match="does not match"):
@@ -394,7 +395,7 @@ def test_checkpoint_stores_target_and_old_checkpoints_load_as_scene_model(tmp_pa
     torch.manual_seed(0)
     m = small_model().eval()
     m.save(tmp_path / "new.pt", step=2)
-    state = torch.load(tmp_path / "new.pt", weights_only=True)
+    state = load_checkpoint(tmp_path / "new.pt")
     assert state["config"] == {"_target_": "blockrl.encoders.SceneModel", **m.config}
     old = {**state, "config": m.config}  # the format before _target_ was stored
     torch.save(old, tmp_path / "old.pt")

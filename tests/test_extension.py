@@ -18,6 +18,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 import blockrl
+from blockrl.utils.io import load_checkpoint
 from blockrl.cli import pretrain
 
 CONF = str(Path(blockrl.__file__).parent / "conf")
@@ -106,5 +107,5 @@ def test_blockrl_train_runs_rl_on_the_user_encoder(pretrained, user_env, tmp_pat
     from blockrl.encoders.layout import SlotLayout
     from extpkg.tiny import TinyEncoder
 
-    layout = torch.load(run / "checkpoint.pt", weights_only=True)["layout"]  # the policy was built on its slots
+    layout = load_checkpoint(run / "checkpoint.pt")["layout"]  # the policy was built on its slots
     assert SlotLayout.from_dict(layout) == TinyEncoder().layout

@@ -11,6 +11,7 @@ from tensordict.nn import TensorDictModule
 
 from blockrl.encoders.state import StateEncoder
 from blockrl.cli.train import train
+from blockrl.utils.io import load_checkpoint
 from blockrl.rl.checkpoint import resume_run, warm_start
 from blockrl.rl.demonstrations import add_demonstrations
 from blockrl.rl.envs import env_horizon, env_success_radius, per_objects
@@ -323,7 +324,7 @@ def test_best_checkpoint_holds_the_networks_at_the_best_evaluation(tmp_path, mon
 
     monkeypatch.setattr(EvalHook, "evaluate", fake_evaluate)
     train(tr, progress=False)
-    best = torch.load(tmp_path / "best.pt", weights_only=False)
+    best = load_checkpoint(tmp_path / "best.pt")
     assert best["state"]["frames"] == 48 and best["state"]["best_success"] == 0.5  # the tie at 72 does not rewrite
     assert not {"actor_optim", "critic_optim", "rng", "replay_file"} & set(best)
     _, _, actor, _ = load_run(tmp_path / "best.pt")
@@ -373,7 +374,7 @@ def test_bad_lr_drop_is_a_clear_error(tmp_path, drop, match):
 def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
     tr = make_run(make_cfg(frames=24), tmp_path)
     train(tr, progress=False)
-    good = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    good = load_checkpoint(tmp_path / "checkpoint.pt")
     tr2 = make_run(make_cfg(frames=48), tmp_path)
     resume_run(tr2)
     with torch.no_grad():
@@ -381,7 +382,7 @@ def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
         p.fill_(float("nan"))
     with pytest.raises(FloatingPointError, match="last good checkpoint"):
         train(tr2, resume=False, progress=False)
-    kept = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    kept = load_checkpoint(tmp_path / "checkpoint.pt")
     assert kept["state"]["frames"] == good["state"]["frames"] == 24
     assert json.loads((tmp_path / "metrics.json").read_text())["status"] == "non-finite loss"
 
@@ -408,7 +409,7 @@ def test_cli_config_runs_on_the_real_state_env(tmp_path):
     assert (tmp_path / "train.csv").exists() and (tmp_path / "checkpoint.pt").exists()
     last = list(__import__("csv").DictReader(open(tmp_path / "train.csv")))[-1]
     assert 0.0 <= float(last["eval/moved_objects"]) <= 1.0 and 0.0 <= float(last["eval/closer_objects"]) <= 1.0
-    ckpt = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    ckpt = load_checkpoint(tmp_path / "checkpoint.pt")
     assert ckpt["config"]["rl"]["batch_size"] == 32 and ckpt["layout"]["num_blocks"] == 4
 
 

@@ -105,7 +105,8 @@ def test_a_file_that_is_not_a_checkpoint_is_one_user_error(tmp_path):
         with pytest.raises(CheckpointError) as err:
             load_checkpoint(tmp_path / name)
         msg = str(err.value)
-        assert msg.startswith(f"{tmp_path / name} is not a blockrl checkpoint (") and "\n" not in msg, name
+        what = "is damaged: its bytes do not match" if name == "truncated.pt" else "is not a blockrl checkpoint ("
+        assert msg.startswith(f"{tmp_path / name} {what}") and "\n" not in msg, name
         assert isinstance(err.value, UserError)
     torch.save(torch.zeros(2), tmp_path / "tensor.pt")
     with pytest.raises(CheckpointError, match=r"tensor.pt is not a blockrl checkpoint \(it holds a Tensor"):
@@ -195,3 +196,29 @@ def test_library_logs_to_stderr_keeps_stdout_for_the_json():
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == "{}"
     assert "storage initialised" in res.stderr
+
+
+def test_any_changed_or_truncated_byte_of_a_checkpoint_is_refused_never_loaded(tmp_path):
+    """Property-style: seeded random bit flips anywhere in the file and truncations at random lengths; each is one
+    CheckpointError line naming the file, and the good file still loads."""
+    import random
+
+    import torch
+
+    from blockrl.utils.errors import CheckpointError
+    from blockrl.utils.io import load_checkpoint, save_checkpoint
+
+    good_path = tmp_path / "checkpoint.pt"
+    save_checkpoint(good_path, {"w": torch.randn(300), "state": {"frames": 7, "names": ["a", "b"]}})
+    good = good_path.read_bytes()
+    rng = random.Random(0)
+    bad = tmp_path / "bad.pt"
+    cases = [bytes(b ^ (1 << rng.randrange(8)) if i == off else b for i, b in enumerate(good))
+             for off in (rng.randrange(len(good)) for _ in range(40))]
+    cases += [good[: rng.randrange(len(good))] for _ in range(10)]
+    for data in cases:
+        bad.write_bytes(data)
+        with pytest.raises(CheckpointError) as err:
+            load_checkpoint(bad)
+        assert str(bad) in str(err.value) and "\n" not in str(err.value)
+    assert load_checkpoint(good_path)["state"]["frames"] == 7 and good_path.read_bytes() == good

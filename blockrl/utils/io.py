@@ -170,13 +170,37 @@ def write_metrics(out: str | os.PathLike, metrics: dict, name: str = "metrics.js
     return path
 
 
+CHECKPOINT_MAGIC = b"BLOCKRL-CKPT\x01"  # then the crc32 of the rest (4 bytes, little-endian), then torch.save's bytes
+
+
 def save_checkpoint(path: str | os.PathLike, state: dict) -> None:
-    """Atomically save a checkpoint dict (tensors, plain Python containers, strings and numbers only)."""
+    """Atomically save a checkpoint dict (tensors, plain Python containers, strings and numbers only) behind a
+    header with the crc32 of its bytes, so that :func:`load_checkpoint` refuses a file with any byte changed (the
+    zip ``torch.save`` writes does not check what ``torch.load`` reads). Read them with :func:`load_checkpoint`."""
+    import zlib
+
     import torch
 
     buf = io.BytesIO()
     torch.save(state, buf)
-    atomic_write_bytes(path, buf.getvalue())
+    payload = buf.getvalue()
+    atomic_write_bytes(path, CHECKPOINT_MAGIC + zlib.crc32(payload).to_bytes(4, "little") + payload)
+
+
+def _checkpoint_payload(path: Path) -> bytes:
+    """The ``torch.save`` bytes of a checkpoint file, its checksum verified (files without the header, written
+    before checksums, are returned unchecked)."""
+    import zlib
+
+    data = path.read_bytes()
+    if not data.startswith(CHECKPOINT_MAGIC):
+        return data
+    start = len(CHECKPOINT_MAGIC) + 4
+    recorded = int.from_bytes(data[len(CHECKPOINT_MAGIC):start], "little")
+    if len(data) < start or zlib.crc32(data[start:]) != recorded:
+        raise CheckpointError(f"{path} is damaged: its bytes do not match the checksum written with it "
+                              f"(truncated or changed; {len(data):,} bytes); use another checkpoint")
+    return data[start:]
 
 
 def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
@@ -188,8 +212,9 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
     path = Path(path)
     if not path.is_file():
         raise MissingCheckpointError(f"checkpoint {path} does not exist")
+    payload = _checkpoint_payload(path)
     try:
-        state = torch.load(path, map_location=map_location, weights_only=True)
+        state = torch.load(io.BytesIO(payload), map_location=map_location, weights_only=True)
     except Exception as e:  # noqa: BLE001 - any failure to unpickle means: not a checkpoint we wrote
         reason = str(e).strip().splitlines()[0][:200] if str(e).strip() else ""
         raise CheckpointError(f"{path} is not a blockrl checkpoint ({type(e).__name__}{': ' if reason else ''}"
