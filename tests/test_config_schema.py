@@ -172,3 +172,10 @@ def _leaves(d, prefix=""):
             yield from _leaves(v, f"{prefix}{k}.")
         else:
             yield f"{prefix}{k}"
+
+
+def test_whole_floats_are_integers_as_users_type_them():
+    """``frames=1e5`` is what a user types for 100000 (the tools cast with int); ``frames=1.5`` is not a count."""
+    validate(_compose("train", ["frames=1e5", "rl.buffer_size=1e4"]), "train")
+    with pytest.raises(ConfigError, match=r"^frames=1.5: must be an integer > 0"):
+        validate(_compose("train", ["frames=1.5"]), "train")

@@ -11,7 +11,7 @@ import torch
 from blockrl.encoders.layout import SlotLayout
 from blockrl.utils.errors import CheckpointError, OutputError, UserError
 from blockrl.utils.io import (atomic_write_bytes, atomic_write_json, guard_out, load_checkpoint, prepare_out,
-                              save_checkpoint, write_marker, write_metrics)
+                              run_tool, save_checkpoint, write_marker, write_metrics)
 from blockrl.utils.logging import RunLogger
 from blockrl.utils.machine import cpu_model, isa_flags, machine_info
 
@@ -54,6 +54,34 @@ def test_guard_out_resume_overwrite_and_stale_temp_files(tmp_path):
     assert sorted(_tree(run)) == [".blockrl-run", "checkpoint.pt"]  # only the stale temp file went
     guard_out(run, "train", overwrite=True, resume_file="checkpoint.pt")
     assert list(run.iterdir()) == []
+
+
+def test_overwrite_never_destroys_another_tools_run(tmp_path):
+    """A run folder may hold other tools' runs (``runs/rl/eval``), and folders written before markers existed name
+    their tool only in ``.hydra/hydra.yaml``: neither is emptied by another tool's ``overwrite=true``."""
+    run = tmp_path / "rl"
+    (run / "eval").mkdir(parents=True)
+    write_marker(run, "train")
+    (run / "checkpoint.pt").write_bytes(b"ckpt")
+    write_marker(run / "eval", "eval")
+    (run / "eval" / "metrics.json").write_text("{}")
+    (run / "eval" / ".eval.json.a1b2c3d4.tmp").write_bytes(b"being written")
+    before = _tree(run)
+    with pytest.raises(OutputError, match=r"overwrite=true: out=.* also holds 1 run\(s\) of other tools \(eval\)"):
+        guard_out(run, "train", overwrite=True, resume_file="checkpoint.pt")
+    guard_out(run, "train", resume=True, resume_file="checkpoint.pt")  # a nested run's temp file is not ours
+    assert _tree(run) == before
+    old = tmp_path / "old"
+    (old / ".hydra").mkdir(parents=True)
+    (old / "checkpoint.pt").write_bytes(b"ckpt")
+    (old / ".hydra" / "hydra.yaml").write_text("hydra:\n  job:\n    name: train\n    chdir: null\n")
+    assert run_tool(old) == "train"
+    with pytest.raises(OutputError, match="holds a blockrl-train run; blockrl-report does not write"):
+        guard_out(old, "report", overwrite=True)
+    (old / ".hydra" / "hydra.yaml").write_text("something else\n")
+    with pytest.raises(OutputError, match="holds a run of an unknown blockrl tool"):
+        guard_out(old, "report", overwrite=True)
+    assert (old / "checkpoint.pt").read_bytes() == b"ckpt"
 
 
 def test_atomic_writes_get_the_umask_permissions(tmp_path):

@@ -42,7 +42,12 @@ def load_run(run: str | Path):
     if missing:
         raise ValueError(f"{ckpt_path} is not a blockrl-train checkpoint: it lacks {missing}")
     config = ckpt["config"]
-    encoder = build_encoder(config["encoder"])
+    encoder = build_encoder({k: v for k, v in config["encoder"].items() if k != "layout"})
+    if ckpt.get("layout"):  # the layout the policy was trained with, not whatever encoder.layout's file says now
+        from blockrl.encoders.checkpoint import apply_layout
+        from blockrl.encoders.layout import SlotLayout
+
+        apply_layout(encoder, SlotLayout.from_dict(ckpt["layout"]), f"{ckpt_path} (its layout)")
     actor = get_policy(config["policy"]).make_actor(encoder.layout)
     weights = ckpt.get("actor")
     if weights is None:  # older checkpoints: the actor's live parameters inside TD3Loss's state

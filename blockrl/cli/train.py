@@ -20,6 +20,7 @@ from blockrl.rl.demonstrations import add_demonstrations
 from blockrl.rl.hooks import make_hooks
 from blockrl.rl.run import RLRun, make_run
 from blockrl.rl.summary import closing_line, finish
+from blockrl.utils.errors import MissingCheckpointError
 
 NAME = "[blockrl-train]"
 
@@ -28,8 +29,8 @@ def start(run: RLRun, resume: bool, logger=None) -> None:
     """Resume ``out/checkpoint.pt``, or start fresh with the configured start options (warm start, demos)."""
     if resume:
         if not resume_run(run):
-            raise FileNotFoundError(f"resume=true but {run.out / 'checkpoint.pt'} does not exist: nothing to resume "
-                                    "(drop resume=true to start a new run there)")
+            raise MissingCheckpointError(f"resume=true but {run.out / 'checkpoint.pt'} does not exist: nothing to "
+                                         "resume (drop resume=true to start a new run there)")
         print(f"{NAME} resumed from {run.out}/checkpoint.pt at frame {run.state['frames']}")
         if logger is not None:
             logger.truncate(int(run.state["frames"]))
@@ -78,6 +79,7 @@ def train(run: RLRun, resume: bool = False, progress: bool = True, logger=None) 
             collector.update_policy_weights_()
             for hook in hooks:
                 hook(run, data, row)
+            torch.set_num_threads(threads)  # an evaluation env may have changed it too
             run.state["elapsed_s"] = time.time() - t_start
             row.update(minutes=run.state["elapsed_s"] / 60, iter_s=time.time() - t0)
             if logger is not None:

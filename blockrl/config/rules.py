@@ -46,6 +46,9 @@ class Rule:
 
 
 def _is_int(v: Any) -> bool:
+    """An int, or a whole float as a user types it (``frames=1e5``: the tools cast with ``int``)."""
+    if isinstance(v, float):
+        return math.isfinite(v) and v.is_integer()
     return isinstance(v, int) and not isinstance(v, bool)
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import torch
 
 from blockrl.rl.loss import flat_critic_as_term
+from blockrl.utils.errors import CheckpointError, ConfigError, MissingCheckpointError
 from blockrl.utils.io import load_checkpoint, save_checkpoint
 
 CHECKPOINT = "checkpoint.pt"
@@ -77,14 +78,14 @@ def check_networks_fit(loss, state: dict, what: str) -> None:
            for k, v in state.items() if k not in mine or mine[k].shape != v.shape]
     bad += [f"{k}: absent there" for k in mine if k not in state]
     if bad:
-        raise ValueError(f"{what}: its networks do not fit this run's (policy options, sizes or slot width "
+        raise CheckpointError(f"{what}: its networks do not fit this run's (policy options, sizes or slot width "
                          f"differ); {len(bad)} tensors, e.g. " + "; ".join(bad[:3]))
 
 
 def _check_same_normalizer(ckpt: dict, run, what: str, hint: str) -> None:
     trained_with = ckpt.get("normalizer") is not None
     if trained_with != (run.normalizer is not None):
-        raise ValueError(f"{what} was trained with rl.normalize_slots={str(trained_with).lower()}; {hint}")
+        raise CheckpointError(f"{what} was trained with rl.normalize_slots={str(trained_with).lower()}; {hint}")
 
 
 def resume_run(run) -> bool:
@@ -95,10 +96,13 @@ def resume_run(run) -> bool:
     ckpt = load_checkpoint(path)
     ckpt["loss"] = current_loss_keys(ckpt["loss"])
     check_networks_fit(run.loss, ckpt["loss"], f"resume from {path}")
+    if ckpt.get("layout") is not None and ckpt["layout"] != run.layout.to_dict():
+        raise CheckpointError(f"resume from {path}: the encoder's layout now ({run.layout.to_dict()}) is not the one "
+                              f"the run was trained with ({ckpt['layout']}); pass the same encoder.layout")
     _check_same_normalizer(ckpt, run, str(path), "resume with the same setting")
     replay = load_checkpoint(run.out / ckpt["replay_file"])
     if run.demo_buffer is not None and "demo_buffer" not in replay:
-        raise ValueError(f"{path} was trained without demonstrations; resume with rl.demo_episodes=0")
+        raise CheckpointError(f"{path} was trained without demonstrations; resume with rl.demo_episodes=0")
     run.loss.load_state_dict(ckpt["loss"])
     run.updater.actor_optim.load_state_dict(ckpt["actor_optim"])
     run.updater.critic_optim.load_state_dict(ckpt["critic_optim"])
@@ -125,18 +129,18 @@ def warm_start(run, source, init_normalizer: str = "all") -> None:
     A flat critic starts a ``policy.critic_form=per_object`` one as its per-object term: that term is the same
     network on a one-object scene, which is what a 1-object run's critic was trained on."""
     if init_normalizer not in INIT_NORMALIZER:
-        raise ValueError(f"init_normalizer={init_normalizer!r}; allowed values are {list(INIT_NORMALIZER)}")
+        raise ConfigError(f"init_normalizer={init_normalizer!r}; allowed values are {list(INIT_NORMALIZER)}")
     path = Path(source)
     path = path / CHECKPOINT if path.is_dir() else path
     if not path.exists():
-        raise FileNotFoundError(f"init_from={source}: no blockrl-train checkpoint at {path}")
+        raise MissingCheckpointError(f"init_from={source}: no blockrl-train checkpoint at {path}")
     ckpt = load_checkpoint(path)
     if "loss" not in ckpt:
-        raise ValueError(f"init_from={source}: {path} is not a blockrl-train checkpoint (it has no 'loss' state)")
+        raise CheckpointError(f"init_from={source}: {path} is not a blockrl-train checkpoint (it has no 'loss' state)")
     theirs = (ckpt.get("config") or {}).get("policy", {}).get("_target_")
     ours = (run.cfg.get("policy") or {}).get("_target_")
     if theirs and ours and theirs != ours:
-        raise ValueError(f"init_from={source} was trained with policy {theirs}; this run uses {ours}")
+        raise CheckpointError(f"init_from={source} was trained with policy {theirs}; this run uses {ours}")
     state = current_loss_keys(ckpt["loss"])
     if any(".module.term." in k for k in run.loss.state_dict()) and not any(".module.term." in k for k in state):
         state = {flat_critic_as_term(k): v for k, v in state.items()}

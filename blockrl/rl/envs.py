@@ -7,13 +7,14 @@ from torchrl.envs import ParallelEnv, SerialEnv, StepCounter, TransformedEnv
 
 from blockrl.encoders.transform import EncoderTransform, encoder_kind
 from blockrl.envs.task import SUCCESS_RADIUS, horizon_for
+from blockrl.utils.errors import ConfigError
 
 def per_objects(value, num_objects: int, name: str):
     """Config values may be one number or a list indexed by object count (ECRL's per-K settings)."""
     if isinstance(value, (list, tuple)) or (hasattr(value, "__len__") and not isinstance(value, str)):
         value = list(value)
         if not 1 <= num_objects <= len(value):
-            raise ValueError(f"{name}={value} has no entry for {num_objects} objects")
+            raise ConfigError(f"{name}={value} has no entry for {num_objects} objects")
         return value[num_objects - 1]
     return value
 

@@ -14,6 +14,7 @@ from blockrl.encoders.transform import encoder_kind
 from blockrl.replay.augment import permute_object_tags
 from blockrl.replay.her import DEFAULT_KEYS, HERReplayBuffer
 from blockrl.rl.envs import per_objects
+from blockrl.utils.errors import ConfigError
 
 SLOT_KEYS = ("slots", "goal_slots", ("next", "slots"), ("next", "goal_slots"))
 
@@ -38,7 +39,7 @@ def make_replay(rl: dict, encoder, *, num_objects: int, horizon: int, radius: fl
     demonstration, Nair et al. 2018)."""
     for key in ("reward_objects", "her_relabel_objects"):  # fail at start-up, not at the first sample
         if (rl[key] or 0) > num_objects:
-            raise ValueError(f"rl.{key}={rl[key]} but env.num_objects={num_objects}")
+            raise ConfigError(f"rl.{key}={rl[key]} but env.num_objects={num_objects}")
     source, keys, goal_fn = her_goals(rl, encoder)
     buffer = functools.partial(HERReplayBuffer, max_episode_steps=horizon, her_ratio=float(rl["her_ratio"]),
                                success_radius=radius, goal_source=source, goal_fn=goal_fn, keys=keys,

@@ -5,13 +5,15 @@ it found. The drop happens once, at the first evaluation at or above ``at_succes
 so a resume keeps the lower rate (and a resumed run whose best evaluation already reached it drops at once)."""
 from __future__ import annotations
 
+from blockrl.utils.errors import ConfigError
+
 
 class LrDrop:
     def __init__(self, lr: float, at_success: float | None = None, drop_lr: float = 1e-4) -> None:
         if at_success is not None and not 0.0 <= float(at_success) <= 1.0:
-            raise ValueError(f"rl.lr_drop.at_success={at_success} is a success rate: give one in [0, 1] or null")
+            raise ConfigError(f"rl.lr_drop.at_success={at_success} is a success rate: give one in [0, 1] or null")
         if not float(drop_lr) > 0.0:
-            raise ValueError(f"rl.lr_drop.lr={drop_lr} must be a positive learning rate")
+            raise ConfigError(f"rl.lr_drop.lr={drop_lr} must be a positive learning rate")
         self.lr = float(lr)
         self.at = None if at_success is None else float(at_success)
         self.to = float(drop_lr)

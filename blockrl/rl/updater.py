@@ -6,6 +6,7 @@ import time
 import torch
 
 from blockrl.rl.loss import TARGET_UPDATES
+from blockrl.utils.errors import ConfigError
 
 
 class TD3Updater:
@@ -18,7 +19,7 @@ class TD3Updater:
     def __init__(self, loss, sampler, actor_optim, critic_optim, target_updater, state: dict, policy_delay: int = 2,
                  target_update: str = "step") -> None:
         if target_update not in TARGET_UPDATES:
-            raise ValueError(f"rl.target_update={target_update!r}; allowed values are {list(TARGET_UPDATES)}")
+            raise ConfigError(f"rl.target_update={target_update!r}; allowed values are {list(TARGET_UPDATES)}")
         self.loss, self.sampler, self.state = loss, sampler, state
         self.actor_optim, self.critic_optim, self.target_updater = actor_optim, critic_optim, target_updater
         self.policy_delay, self.target_update = int(policy_delay), target_update

@@ -54,7 +54,22 @@ def run_tool(path: str | os.PathLike) -> str | None:
     try:
         return str(json.loads((path / MARKER).read_text()).get("tool") or "?")
     except (OSError, ValueError, AttributeError):
-        return "?"
+        return _hydra_job_name(path) or "?"
+
+
+def _hydra_job_name(path: Path) -> str | None:
+    """The tool of a run written before markers existed: the job name Hydra recorded in ``.hydra/hydra.yaml``."""
+    try:
+        text = (path / ".hydra" / "hydra.yaml").read_text()
+    except OSError:
+        return None
+    found = re.search(r"^  job:\n(?:    .*\n)*?    name: (\w+)$", text, re.MULTILINE)
+    return found.group(1) if found else None
+
+
+def nested_runs(path: Path, tool: str) -> list[Path]:
+    """Folders below ``path`` that hold another tool's run (``runs/rl/eval`` inside ``runs/rl``)."""
+    return sorted(p for p in Path(path).rglob("*") if p.is_dir() and run_tool(p) not in (None, tool))
 
 
 def guard_out(out, tool: str, *, resume: bool = False, overwrite: bool = False,
@@ -74,8 +89,9 @@ def guard_out(out, tool: str, *, resume: bool = False, overwrite: bool = False,
     prog = f"blockrl-{tool}"
     if resume and overwrite:
         raise ConfigError("resume=true overwrite=true: choose one (continue the run, or replace it)")
-    if owner not in (None, "?", tool):
-        raise OutputError(f"out={out} holds a blockrl-{owner} run; {prog} does not write into it: choose another out=")
+    if owner not in (None, tool):
+        held = f"a blockrl-{owner} run" if owner != "?" else "a run of an unknown blockrl tool"
+        raise OutputError(f"out={out} holds {held}; {prog} does not write into it: choose another out=")
     if resume and resume_file is not None and not (path / resume_file).is_file():
         what = "does not exist" if not path.exists() else f"has no {resume_file}"
         raise OutputError(f"resume=true but out={out} {what}: nothing to resume (drop resume=true to start a run)")
@@ -85,6 +101,11 @@ def guard_out(out, tool: str, *, resume: bool = False, overwrite: bool = False,
         raise OutputError(f"out={out} holds {state} {prog} run; pass {flags} to replace it, or choose another out=")
     existed = path.exists()
     if owner is not None and overwrite:
+        inner = nested_runs(path, tool)
+        if inner:
+            names = ", ".join(str(p.relative_to(path)) for p in inner[:3])
+            raise OutputError(f"overwrite=true: out={out} also holds {len(inner)} run(s) of other tools ({names}); "
+                              "move them out first or choose another out=")
         empty_folder(path, keep=keep)
     if existed:
         remove_stale_tmp(path)
@@ -103,8 +124,12 @@ def empty_folder(path: Path, keep: tuple[str, ...] = ()) -> None:
 
 
 def remove_stale_tmp(path: Path) -> list[Path]:
-    """Delete the temporary files of interrupted atomic writes under ``path``; return them."""
-    found = [p for p in Path(path).rglob(".*.tmp") if p.is_file() and STALE_TMP.fullmatch(p.name)]
+    """Delete the temporary files of interrupted atomic writes in ``path`` and its subfolders, except inside
+    subfolders that hold a run of their own (``runs/rl/eval`` may be writing right now); return them."""
+    found = []
+    for root, dirs, files in os.walk(path):
+        dirs[:] = [d for d in dirs if run_tool(Path(root) / d) is None]  # another run's files are its own
+        found += [Path(root) / f for f in files if STALE_TMP.fullmatch(f)]
     for p in found:
         p.unlink(missing_ok=True)
     return found
