@@ -79,7 +79,7 @@ def test_overwrite_never_destroys_another_tools_run(tmp_path):
     with pytest.raises(OutputError, match="holds a blockrl-train run; blockrl-report does not write"):
         guard_out(old, "report", overwrite=True)
     (old / ".hydra" / "hydra.yaml").write_text("something else\n")
-    with pytest.raises(OutputError, match="holds a run of an unknown blockrl tool"):
+    with pytest.raises(OutputError, match="overwrite=true: out=.* holds a run of an unknown blockrl tool"):
         guard_out(old, "report", overwrite=True)
     assert (old / "checkpoint.pt").read_bytes() == b"ckpt"
 

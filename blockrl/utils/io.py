@@ -79,7 +79,8 @@ def guard_out(out, tool: str, *, resume: bool = False, overwrite: bool = False,
     - ``out`` is a file: refused.
     - the folder holds a run of another tool: refused, whatever the flags (``overwrite`` would destroy it).
     - it holds a run of this tool: needs ``resume=true`` or ``overwrite=true`` (the folder is emptied, but for
-      the names in ``keep``).
+      the names in ``keep``; refused while it holds other tools' runs, or when no marker or Hydra record names
+      the run's tool).
     - ``resume=true`` (tools with ``resume_file``) needs ``out/<resume_file>``: nothing to resume is refused.
     Passing the guard removes temporary files that an interrupted atomic write left (:data:`STALE_TMP`).
     Nothing is created: the tool creates the folder (:func:`prepare_out`) when it starts writing.
@@ -89,9 +90,11 @@ def guard_out(out, tool: str, *, resume: bool = False, overwrite: bool = False,
     prog = f"blockrl-{tool}"
     if resume and overwrite:
         raise ConfigError("resume=true overwrite=true: choose one (continue the run, or replace it)")
-    if owner not in (None, tool):
-        held = f"a blockrl-{owner} run" if owner != "?" else "a run of an unknown blockrl tool"
-        raise OutputError(f"out={out} holds {held}; {prog} does not write into it: choose another out=")
+    if owner not in (None, "?", tool):
+        raise OutputError(f"out={out} holds a blockrl-{owner} run; {prog} does not write into it: choose another out=")
+    if owner == "?" and overwrite:  # a run no marker or Hydra record names: continuing it is fine, emptying it not
+        raise OutputError(f"overwrite=true: out={out} holds a run of an unknown blockrl tool; remove it yourself or "
+                          "choose another out=")
     if resume and resume_file is not None and not (path / resume_file).is_file():
         what = "does not exist" if not path.exists() else f"has no {resume_file}"
         raise OutputError(f"resume=true but out={out} {what}: nothing to resume (drop resume=true to start a run)")
