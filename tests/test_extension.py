@@ -99,7 +99,7 @@ def test_blockrl_train_runs_rl_on_the_user_encoder(pretrained, user_env, tmp_pat
     """The console command, with extpkg on PYTHONPATH and its config on the searchpath (about 10 s of CPU)."""
     run = tmp_path / "rl"
     _cli("blockrl-train", [SEARCHPATH, "encoder=myenc", f"encoder.checkpoint={pretrained / 'checkpoint.pt'}",
-                           "policy=mlp", "env.num_objects=1", "env.image_size=32", "scale=tiny", "frames=200",
+                           "policy=mlp", "env.num_objects=1", "env.image_size=16", "scale=tiny", "frames=200",
                            "env.horizon=20", "rl.eval_episodes=2", "rl.eval_every=0", f"out={run}", "wandb=false",
                            "progress=false"], user_env, tmp_path)
     metrics = json.loads((run / "metrics.json").read_text())

@@ -39,6 +39,7 @@ def test_run_writes_checkpoint_metrics_and_log(tmp_path):
     assert metrics["layout"]["num_blocks"] is None
     model = load_scene_model(tmp_path / "checkpoint.pt")
     assert isinstance(model, SceneModel) and model.checkpoint_step == 4
+    assert model.trained_views == {"image_size": [16, 16]}  # what the RL env must render for it
     stored = load_checkpoint(tmp_path / "checkpoint.pt")["config"]  # the encoder config with its _target_
     assert stored["_target_"] == "blockrl.encoders.build_scene_model" and stored["slot_update"] == "vanilla"
     assert not {"name", "checkpoint", "layout"} & set(stored) and model.encoder_spec == stored
@@ -171,6 +172,7 @@ def test_pretrain_on_generated_clevr3d_without_agent_slot(tmp_path):
     assert metrics["status"] == "finished" and not metrics["layout"]["agent"]
     assert metrics["eval_scenes"] == 2 and metrics["eval_psnr"] > 0
     assert load_scene_model(out / "checkpoint.pt").layout.objects == (1, 2, 3)
+    assert load_scene_model(out / "checkpoint.pt").trained_views == {"image_size": [16, 16]}
     # the real loader's batches are a pure function of (seed, step, rank): what makes resume exact on datasets
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
         cfg = compose("pretrain", overrides=over)

@@ -144,3 +144,24 @@ def test_checkpoints_from_before_the_split_name_the_estimator_buffers_as_today()
     old = {"_value_estimator.estimator.gamma": torch.tensor(0.98), "actor_network_params.module.w": torch.ones(2)}
     assert current_loss_keys(old).keys() == {"_value_estimator.gamma", "actor_network_params.module.w"}
     assert current_loss_keys(current_loss_keys(old)) == current_loss_keys(old)
+
+
+def test_an_image_encoder_is_refused_on_views_of_another_size():
+    """scale=cpu encoders learn 32x32 views; an env rendering 64x64 would feed them slots they never made."""
+    from blockrl.rl.run import check_views
+    from blockrl.utils.errors import ConfigError
+
+    class ImageEncoder:
+        layout = None
+        trained_views = {"image_size": [32, 32]}
+
+        def encode(self, pixels, cam_extrinsics, cam_intrinsics):
+            return pixels
+
+    with pytest.raises(ConfigError, match=r"^env.image_size=64, but the encoder was pretrained on 32x32 views: "
+                                          r"pass env.image_size=32"):
+        check_views({"image_size": 64}, ImageEncoder())
+    check_views({"image_size": 32}, ImageEncoder())
+    unrecorded = ImageEncoder()
+    unrecorded.trained_views = None  # checkpoints written before the size was recorded
+    check_views({"image_size": 64}, unrecorded)

@@ -409,6 +409,14 @@ def _resume(run: _Run) -> int:
     return int(state["step"])
 
 
+def trained_views(data: StepData) -> dict | None:
+    """What the encoder sees in training, for the RL env to render the same: ``{"image_size": [H, W]}``."""
+    train = data.train
+    h, w = (getattr(train, "height", None), getattr(train, "width", None)) if hasattr(train, "height") else \
+        (getattr(train, "size", None), getattr(train, "size", None))
+    return {"image_size": [int(h), int(w)]} if h and w else None
+
+
 def _save(run: _Run, step: int) -> None:
     """Checkpoint (rank 0 writes; every rank's RNG state is kept, so resuming is exact per rank)."""
     rngs = [_rng_state()]
@@ -419,7 +427,7 @@ def _save(run: _Run, step: int) -> None:
     if run.main:
         save_checkpoint(run.ckpt_path, encoder_state(
             run.model, run.spec, step, optimizer=run.opt.state_dict(), scheduler=run.sched.state_dict(), rng=rngs,
-            pretrain_config=OmegaConf.to_container(run.cfg, resolve=True)))
+            pretrain_config=OmegaConf.to_container(run.cfg, resolve=True), views=trained_views(run.data)))
 
 
 def _nonfinite(run: _Run, step: int, loss: torch.Tensor, p: _Progress) -> NonFiniteLossError:

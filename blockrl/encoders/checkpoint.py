@@ -97,8 +97,9 @@ def apply_layout(model: torch.nn.Module, layout: SlotLayout, source: str) -> Non
 def load_encoder(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> torch.nn.Module:
     """Rebuild the encoder of a checkpoint: instantiate its stored ``_target_``, load the weights, adopt the layout.
 
-    The module gets ``checkpoint_step``, ``analysis`` (``None`` unless the checkpoint holds one) and
-    ``encoder_spec`` (the spec it was built from). A file that is not an encoder checkpoint, or whose weights do
+    The module gets ``checkpoint_step``, ``analysis`` (``None`` unless the checkpoint holds one),
+    ``encoder_spec`` (the spec it was built from) and ``trained_views`` (``{"image_size": [H, W]}`` of the views it
+    was pretrained on; ``None`` for checkpoints that did not record it). A file that is not an encoder checkpoint, or whose weights do
     not fit its config, raises ``ValueError``.
     """
     state = load_checkpoint(path, map_location=map_location)
@@ -120,4 +121,5 @@ def load_encoder(path: str | os.PathLike, map_location: str | torch.device = "cp
     model.checkpoint_step = int(state.get("step", 0))
     model.analysis = state.get("analysis")
     model.encoder_spec = spec
+    model.trained_views = state.get("views")
     return model.to(map_location)

@@ -16,6 +16,7 @@ from blockrl.rl.loss import ForeachSoftUpdate, make_adam, make_loss
 from blockrl.rl.replay import BatchSampler, make_replay
 from blockrl.rl.schedule import LrDrop
 from blockrl.rl.updater import TD3Updater
+from blockrl.utils.errors import ConfigError
 from blockrl.utils.io import resolve_device
 
 
@@ -96,6 +97,19 @@ def seed_everything(seed: int) -> None:
     random.seed(seed)
 
 
+def check_views(env_cfg: dict, encoder) -> None:
+    """An image encoder sees in RL the image size it was pretrained on, or the run is refused (one line): slots of
+    views at another resolution are not the slots the encoder learned to make."""
+    trained = getattr(encoder, "trained_views", None) or {}
+    size = trained.get("image_size")
+    if size is None or encoder_kind(encoder) != "image":
+        return
+    env_size = env_cfg.get("image_size")
+    if [int(env_size), int(env_size)] != [int(v) for v in size]:
+        raise ConfigError(f"env.image_size={env_size}, but the encoder was pretrained on {size[0]}x{size[1]} views: "
+                          f"pass env.image_size={size[0]} (or the scale its dataset was made at)")
+
+
 def make_encoder(enc_cfg: dict, device: torch.device):
     """The frozen encoder from its config (``encoder.checkpoint=PATH`` loads a pretrained one), on ``device``."""
     from blockrl.encoders import build_encoder
@@ -154,6 +168,7 @@ def make_run(cfg: dict, out, encoder=None, policy_factory=None) -> RLRun:
     if rl["shuffle_tags"]:
         check_shuffle_tags(encoder)
     task = Task.from_config(cfg)
+    check_views(task.env_cfg, encoder)
     env = make_env(task.env_cfg, encoder, num_envs=int(rl["num_envs"]), horizon=task.horizon, seed=seed,
                    parallel=bool(rl["parallel"]), views=task.views, split="train")
     policy_factory = policy_factory if policy_factory is not None else get_policy(cfg["policy"])

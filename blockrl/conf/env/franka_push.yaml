@@ -3,7 +3,7 @@
 _target_: blockrl.envs.FrankaPushEnv
 num_objects: 2                     # K objects (1..4)
 cameras: [front, left, right]      # fixed views, or "random:N" (N hemisphere cameras drawn per episode)
-image_size: 64
+image_size: ${oc.select:scale.dataset.image_size,64}  # the views an image encoder was pretrained on
 split: train                       # train | id | cg | cg_same_color | ood
 heldout_pairs:                     # (shape, color) pairs kept out of train/id and used by cg/cg_same_color
   - [cube, green]
