@@ -356,7 +356,7 @@ def test_env_config_instantiates_with_the_documented_defaults():
     assert cfg._target_ == "blockrl.envs.FrankaPushEnv"
     assert [tuple(p) for p in cfg.heldout_pairs] == list(A.DEFAULT_HELDOUT_PAIRS)
     params = inspect.signature(FrankaPushEnv.__init__).parameters
-    for key, value in OmegaConf.to_container(cfg).items():
+    for key, value in OmegaConf.to_container(cfg, resolve=True).items():  # image_size: the scale's, else 64
         if key in ("_target_", "seed", "camera_sampler", "heldout_pairs"):
             continue
         assert key in params, key

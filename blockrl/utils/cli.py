@@ -201,7 +201,7 @@ def _guard(cfg, tool: str, keep: tuple[str, ...] = ()) -> dict[str, Any]:
     from blockrl.utils.io import _out_path, guard_out, remove_stale_tmp
 
     out = cfg.get("out")
-    if tool in SELF_GUARDED or os.environ.get("RANK", "0") != "0":  # under torchrun, rank 0 alone guards the folder
+    if tool in SELF_GUARDED:
         path = _out_path(out)
         if path.is_dir():
             remove_stale_tmp(path)
