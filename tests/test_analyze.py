@@ -330,3 +330,13 @@ def test_quickstart_trains_the_image_policy_on_the_analysed_layout(tmp_path):
     ckpt = next(a for a in plan["analyze"] if a.startswith("checkpoint="))[len("checkpoint="):]
     assert f"encoder.layout={analysis_out}" in plan["train_image"]
     assert f"encoder.checkpoint={ckpt}" in plan["train_image"]
+
+
+def test_the_closing_line_puts_the_probes_accuracy_beside_d():
+    from blockrl.cli.analyze import probe_note
+
+    assert probe_note({"probe_train_accuracy": 0.9, "probe_test_accuracy": 0.8}) == \
+        "  (probe accuracy train 0.90 / test 0.80)"
+    assert probe_note({"probe_train_accuracy": 1.0, "probe_test_accuracy": 0.2}).endswith(
+        "(probes overfit: raise num_scenes))")
+    assert probe_note({"D": None}) == ""

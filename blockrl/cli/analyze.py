@@ -317,10 +317,13 @@ def _score_settings(a: _Analysis, settings: dict, targets: list[int], scenes: li
         if dci is None:
             s.update(D=None, C=None, I=None, dci_error=f"only {len(col.codes)} visible matched objects (need 8)")
         else:
-            s.update(D=dci.disentanglement, C=dci.completeness, I=dci.informativeness, dci=dci.to_dict())
+            s.update(D=dci.disentanglement, C=dci.completeness, I=dci.informativeness, dci=dci.to_dict(),
+                     probe_train_accuracy=float(dci.train_accuracy.mean()),
+                     probe_test_accuracy=float(dci.test_accuracy.mean()))
         a.metrics[name] = s
     table_keys = ("psnr", "fg_ari", "fg_ari_objects", "D", "C", "I")  # Table 1's columns, object-only FG-ARI too
     a.metrics.update({k: a.metrics["multi_view"][k] for k in table_keys})
+    a.metrics.update({k: a.metrics["multi_view"].get(k) for k in ("probe_train_accuracy", "probe_test_accuracy")})
     a.metrics["table7"] = {n: {k: a.metrics[n][k] for k in table_keys} for n in settings}
     return results, dcis
 
@@ -468,8 +471,18 @@ def job(cfg: DictConfig) -> None:
         torch.set_num_threads(int(cfg.threads))
     m = run_analysis(cfg)
     print(f"[blockrl-analyze] PSNR {m['psnr']:.2f}  FG-ARI {m['fg_ari']:.3f}  object FG-ARI {m['fg_ari_objects']:.3f}  "
-          f"D {m['D']}  C {m['C']}  I {m['I']}  "
+          f"D {m['D']}  C {m['C']}  I {m['I']}{probe_note(m)}  "
           f"position blocks {m.get('position_blocks')} -> {cfg.out}/metrics.json, {cfg.out}/{LAYOUT_FILE}")
+
+
+def probe_note(m: dict) -> str:
+    """The DCI probes' mean train/test accuracy beside D: probes that fit the train split but not the test split
+    mean too few objects for D (and the position blocks chosen from it) to be stable."""
+    train, test = m.get("probe_train_accuracy"), m.get("probe_test_accuracy")
+    if train is None or test is None:
+        return ""
+    warn = " (probes overfit: raise num_scenes)" if train - test > 0.3 else ""
+    return f"  (probe accuracy train {train:.2f} / test {test:.2f}{warn})"
 
 
 from blockrl.utils.cli import hydra_main  # noqa: E402
