@@ -338,5 +338,5 @@ def test_the_closing_line_puts_the_probes_accuracy_beside_d():
     assert probe_note({"probe_train_accuracy": 0.9, "probe_test_accuracy": 0.8}) == \
         "  (probe accuracy train 0.90 / test 0.80)"
     assert probe_note({"probe_train_accuracy": 1.0, "probe_test_accuracy": 0.2}).endswith(
-        "(probes overfit: raise num_scenes))")
+        "test 0.20; the probes overfit: raise num_scenes)")
     assert probe_note({"D": None}) == ""

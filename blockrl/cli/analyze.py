@@ -471,8 +471,12 @@ def job(cfg: DictConfig) -> None:
         torch.set_num_threads(int(cfg.threads))
     m = run_analysis(cfg)
     print(f"[blockrl-analyze] PSNR {m['psnr']:.2f}  FG-ARI {m['fg_ari']:.3f}  object FG-ARI {m['fg_ari_objects']:.3f}  "
-          f"D {m['D']}  C {m['C']}  I {m['I']}{probe_note(m)}  "
+          f"D {_num(m['D'])}  C {_num(m['C'])}  I {_num(m['I'])}{probe_note(m)}  "
           f"position blocks {m.get('position_blocks')} -> {cfg.out}/metrics.json, {cfg.out}/{LAYOUT_FILE}")
+
+
+def _num(v) -> str:
+    return f"{v:.3f}" if isinstance(v, float) else str(v)
 
 
 def probe_note(m: dict) -> str:
@@ -481,7 +485,7 @@ def probe_note(m: dict) -> str:
     train, test = m.get("probe_train_accuracy"), m.get("probe_test_accuracy")
     if train is None or test is None:
         return ""
-    warn = " (probes overfit: raise num_scenes)" if train - test > 0.3 else ""
+    warn = "; the probes overfit: raise num_scenes" if train - test > 0.3 else ""
     return f"  (probe accuracy train {train:.2f} / test {test:.2f}{warn})"
 
 
