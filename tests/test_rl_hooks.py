@@ -97,6 +97,11 @@ def test_checkpoint_hook_saves_on_schedule_and_at_the_end(monkeypatch):
         run.state["frames"] = frames
         hook(run, Data(60), {})
     assert saved == [120, 240, 300]
+    hook.ensure(run)  # a stop in a round that already saved writes nothing more
+    assert saved == [120, 240, 300]
+    run.state["frames"] = 360
+    hook.ensure(run)
+    assert saved == [120, 240, 300, 360]
 
 
 def test_stop_rules():

@@ -155,8 +155,9 @@ def check_settings(c: dict) -> dict:
     return env_settings
 
 
-def evaluate_cell(c: dict, loaded, split: str, view: str, seed: int, out: Path, tag: str) -> tuple[dict, list]:
-    """One grid cell of one run and seed: its metrics, and (``videos`` > 0) the rollout videos it recorded."""
+def evaluate_cell(c: dict, loaded, split: str, view: str, seed: int, out: Path, tag: str,
+                  videos: int = 0) -> tuple[dict, list]:
+    """One grid cell of one run and seed: its metrics, and (``videos`` > 0) that many rollout videos."""
     config, encoder, actor, _ = loaded
     env_cfg, rl = dict(config["env"]), config["rl"]
     horizon, radius = run_task(config, c.get("horizon"))
@@ -170,14 +171,14 @@ def evaluate_cell(c: dict, loaded, split: str, view: str, seed: int, out: Path, 
         metrics, _ = evaluate(env, actor, int(c["episodes"]), horizon, radius, seed=seed)
     finally:
         env.close()
-    videos = []
-    if int(c.get("videos", 0)) > 0:
+    clips = []
+    if videos > 0:
         try:
-            videos = record_videos(env_cfg, encoder, actor, horizon, overrides, views, seed, int(c["videos"]),
-                                   out / "videos", tag, c.get("video_format", "gif"))
+            clips = record_videos(env_cfg, encoder, actor, horizon, overrides, views, seed, videos,
+                                  out / "videos", tag, c.get("video_format", "gif"))
         except Exception as e:  # noqa: BLE001 - videos need GL; the numbers must not depend on them
             print(f"[blockrl-eval] no video for {tag} ({type(e).__name__}: {e})")
-    return metrics, videos
+    return metrics, clips
 
 
 def plot_runs_curve(runs: list, out: Path) -> None:
@@ -217,9 +218,9 @@ def _main(cfg) -> dict:
     videos = []
     for env_name, view, r, s in tqdm(cells, desc="blockrl-eval", disable=not c.get("progress", True)):
         seed = int(c["seed"]) + 1000 * s + 100_000 * r
-        cell_c = c if (r == 0 and s == 0) else {**c, "videos": 0}
-        metrics, clips = evaluate_cell(cell_c, loaded[r], env_settings[env_name], view, seed, out,
-                                       f"{env_settings[env_name]}_{view}")
+        first = r == 0 and s == 0  # videos of the first run's first seed only
+        metrics, clips = evaluate_cell(c, loaded[r], env_settings[env_name], view, seed, out,
+                                       f"{env_settings[env_name]}_{view}", int(c.get("videos", 0)) if first else 0)
         per_seed[env_name][view].append({**metrics, "run": str(runs[r]), "seed": seed})
         videos += clips
     summary = {e: {v: mean_std_over_seeds([{k: x for k, x in m.items() if k not in ("run", "seed")} for m in ms])

@@ -19,10 +19,9 @@ from blockrl.rl.collect import frames_per_round, make_collector, record_round, u
 from blockrl.rl.demonstrations import add_demonstrations
 from blockrl.rl.hooks import make_hooks
 from blockrl.rl.run import RLRun, make_run
-from blockrl.rl.summary import closing_line, finish
+from blockrl.rl.summary import NAME, closing_line, finish
 from blockrl.utils.errors import MissingCheckpointError
 
-NAME = "[blockrl-train]"
 
 
 def start(run: RLRun, resume: bool, logger=None) -> None:

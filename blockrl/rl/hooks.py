@@ -6,7 +6,7 @@ collected batch, ``row``: the ``train.csv`` row being built, which it may extend
 ``rule(run, row)`` and returns a reason to stop, or None."""
 from __future__ import annotations
 
-from blockrl.rl.checkpoint import checkpoint_frame, save_best, save_run
+from blockrl.rl.checkpoint import save_best, save_run
 from blockrl.rl.diagnostics import actor_critic_probe, done_object_probe
 from blockrl.rl.envs import make_env
 from blockrl.rl.evaluation import evaluate
@@ -90,16 +90,21 @@ class CheckpointHook:
 
     def __init__(self, every: int, total_frames: int) -> None:
         self.every, self.total = int(every), total_frames
+        self.saved_at = None  # the frame of the checkpoint this hook wrote last
 
     def __call__(self, run, data, row: dict) -> None:
         frames = run.state["frames"]
         if crossed(frames, data.numel(), self.every) or frames >= self.total:
-            save_run(run)
+            self.save(run)
 
-    @staticmethod
-    def ensure(run) -> None:
-        if checkpoint_frame(run.out) != run.state["frames"]:
-            save_run(run)
+    def save(self, run) -> None:
+        save_run(run)
+        self.saved_at = run.state["frames"]
+
+    def ensure(self, run) -> None:
+        """A checkpoint at the current frame, unless this round's already is one."""
+        if self.saved_at != run.state["frames"]:
+            self.save(run)
 
 
 class StopAtSuccess:
