@@ -24,7 +24,8 @@ sampling time, collection steps/s through the image encoder; prints ONE JSON obj
   [embed, mlp_hidden]``); ``arithmetic_floor_ms`` = ``gflop_per_update`` at that rate (small matmuls reach less
   than the peak, so this floor is the one the update's own shapes allow).
 - ``--policies`` entries may carry policy options after colons, e.g. ``bt:slot_tokens=all``
-  (``policy.slot_tokens=all``).
+  (``policy.slot_tokens=all``); ``--compile`` times every policy with ``rl.compile=true`` (the networks under
+  ``torch.compile``), and ``compile_s`` is the wall time of the first steps, compilation included.
 - ``collection``: env steps/s of ``Collector`` over ``SerialEnv(n)`` of the rendering ``FrankaPushEnv`` (3 views)
   with the frozen image encoder (a randomly initialised block-slot SceneModel at ``--encoder-scale``) as the
   ``EncoderTransform``, the EIT actor with exploration noise as the policy; and the same env without encoder.
@@ -70,20 +71,24 @@ def update_rates(policy, args) -> dict:
     cfg = OmegaConf.to_container(_compose([
         "encoder=state", f"policy={name}", f"env.num_objects={args.num_objects}", f"scale={args.scale}",
         "out=/tmp/blockrl-rl-throughput", f"rl.batch_size={args.batch_size}", "rl.num_envs=4", "wandb=false",
-        "device=cpu", *(f"policy.{o}" for o in options)]), resolve=True)
+        "device=cpu", f"rl.compile={str(bool(args.compile)).lower()}", *(f"policy.{o}" for o in options)]),
+        resolve=True)
     threads = torch.get_num_threads()
     run = make_run(cfg, "/tmp/blockrl-rl-throughput")  # writes nothing: no training loop, no checkpoint
     torch.set_num_threads(threads)  # TorchRL's batched envs change torch's thread count when they start or stop
     while run.buffer.num_episodes < 16:  # random-action episodes fill the buffer
         run.buffer.extend(run.env.rollout(run.task.horizon, break_when_any_done=False))
         run.buffer.assembler.reset()
-    run.updater.step()
+    t0 = time.perf_counter()
+    for _ in range(int(run.rl["policy_delay"])):  # both step kinds once: compiles every graph when rl.compile is on
+        run.updater.step()
+    compile_s = time.perf_counter() - t0
     flops = update_flops(run)
     wall, cpu = _timed(run.updater.step, args.updates)
     s_wall, s_cpu = _timed(lambda: run.buffer.sample(args.batch_size), 20)
     run.env.close()
     torch.set_num_threads(threads)
-    return {"policy": policy, "updates_per_s": 1 / wall, "ms_per_update": 1000 * wall,
+    return {"policy": policy, "compile": bool(args.compile), "compile_s": compile_s, "updates_per_s": 1 / wall, "ms_per_update": 1000 * wall,
             "cpu_s_per_update": cpu, "flops_per_update": flops, "gflop_per_update": flops / 1e9,
             "gflops_reached": flops / cpu / 1e9,
             "her_sample_ms": 1000 * s_wall, "her_sample_cpu_ms": 1000 * s_cpu,
@@ -239,6 +244,7 @@ def main() -> None:
     ap.add_argument("--peak-size", type=int, default=2048, help="side of the square matmul of matmul_peak_gflops")
     ap.add_argument("--skip-collection", action="store_true")
     ap.add_argument("--policies", default="mlp,eit,bt")
+    ap.add_argument("--compile", action="store_true", help="rl.compile=true: the networks under torch.compile")
     args = ap.parse_args()
     if min(args.batch_size, args.updates, args.peak_size) < 1:
         ap.error("--batch-size, --updates and --peak-size must be >= 1")

@@ -229,3 +229,44 @@ def test_evaluation_reports_object_only_ari_and_object_pixels_in_object_slots():
     # scene 1 has a single object in a single slot: ARI of one cluster against one cluster
     ref1 = adjusted_rand_score(seg[1][seg[1] >= 2].numpy(), assign[1][seg[1] >= 2].numpy())
     assert out["eval_obj_fg_ari"] == pytest.approx((expected + ref1) / 2)
+
+
+def _dataset_dir(tmp_path, name):
+    d = tmp_path / name
+    d.mkdir()
+    (d / "manifest.json").write_text(json.dumps({"dataset": name}))
+    return d
+
+
+def test_scale_cpu_applies_franka3d_s_recipe_unless_the_command_line_sets_a_key(tmp_path):
+    from blockrl.config import validate
+    from blockrl.encoders.recipes import apply_dataset_recipe
+
+    franka = _dataset_dir(tmp_path, "franka3d")
+    cfg = cfg_for(tmp_path / "o", "scale=cpu", f"data={franka}")
+    validate(cfg, "pretrain")
+    applied = apply_dataset_recipe(cfg, explicit=set())
+    assert applied == {"loader.object_ray_fraction": 0.25, "encoder.lambda_bg": 0.1, "encoder.lambda_agent": 0.1}
+    assert (cfg.loader.object_ray_fraction, cfg.encoder.lambda_bg, cfg.encoder.lambda_agent) == (0.25, 0.1, 0.1)
+    assert cfg.dataset_recipe_applied.dataset == "franka3d"
+
+    cfg = cfg_for(tmp_path / "o", "scale=cpu", f"data={franka}", "encoder.lambda_bg=0.3")
+    assert "encoder.lambda_bg" not in apply_dataset_recipe(cfg, explicit={"encoder.lambda_bg"})
+    assert cfg.encoder.lambda_bg == 0.3 and cfg.encoder.lambda_agent == 0.1
+
+    clevr = _dataset_dir(tmp_path, "clevr3d")
+    cfg = cfg_for(tmp_path / "o", "scale=cpu", f"data={clevr}")
+    before = cfg.encoder.lambda_bg
+    assert apply_dataset_recipe(cfg, explicit=set()) == {} and cfg.encoder.lambda_bg == before
+    cfg = cfg_for(tmp_path / "o", "scale=small", f"data={franka}")  # the recipe is scale=cpu's
+    assert apply_dataset_recipe(cfg, explicit=set()) == {}
+
+
+def test_a_recipe_key_the_config_does_not_have_is_a_clear_error(tmp_path):
+    from blockrl.encoders.recipes import apply_dataset_recipe
+    from blockrl.utils.errors import ConfigError
+
+    franka = _dataset_dir(tmp_path, "franka3d")
+    cfg = cfg_for(tmp_path / "o", "scale=cpu", f"data={franka}", "+scale.pretrain.dataset_recipes.franka3d.encoder.lamda_bg=1")
+    with pytest.raises(ConfigError, match="encoder.lamda_bg is not a key"):
+        apply_dataset_recipe(cfg, explicit=set())

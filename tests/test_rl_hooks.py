@@ -170,3 +170,42 @@ def test_an_image_encoder_is_refused_on_views_of_another_size():
     unrecorded = ImageEncoder()
     unrecorded.trained_views = None  # checkpoints written before the size was recorded
     check_views({"image_size": 64}, unrecorded)
+
+
+FRANKA_VIEWS = {"camera_target": [-0.1, 0.0, 0.02], "azimuth": [-90.0, 90.0], "elevation": [35.0, 65.0],
+                "radius": [0.6, 0.8], "fovy": 45.0, "fixed_views": ["front", "left", "right"]}
+
+
+def _image_encoder(camera_set="random", cameras=FRANKA_VIEWS):
+    class ImageEncoder:
+        layout = None
+        trained_views = {"image_size": [32, 32], "camera_set": camera_set, "cameras": cameras}
+
+        def encode(self, pixels, cam_extrinsics, cam_intrinsics):
+            return pixels
+
+    return ImageEncoder()
+
+
+def test_the_rl_cameras_lie_inside_franka3d_s_hemisphere_and_other_views_are_refused():
+    """franka3d's encoders train on hemisphere views; the push env's front/left/right cameras are inside it (each
+    within the ranges around the dataset's target), while a camera set outside it is refused in one line."""
+    from blockrl.envs.cameras import HemisphereSampler, fixed_camera, spherical_coords, views_outside
+    from blockrl.rl.run import check_views
+    from blockrl.utils.errors import ConfigError
+
+    az, el, r = spherical_coords(fixed_camera("left").position, FRANKA_VIEWS["camera_target"])
+    assert -90 <= az <= 90 and 35 <= el <= 65 and 0.6 <= r <= 0.8
+    check_views({"image_size": 32, "cameras": ["front", "left", "right"]}, _image_encoder())
+    check_views({"image_size": 32, "cameras": ["random:3"]}, _image_encoder())  # the env's sampler = the dataset's
+    narrow = dict(FRANKA_VIEWS, elevation=[50.0, 65.0])  # the fixed cameras sit at ~40 degrees
+    with pytest.raises(ConfigError, match=r"^env.cameras: the encoder was pretrained on hemisphere views "
+                                          r"\(azimuth \[-90.0, 90.0\], elevation \[50.0, 65.0\].*front \(azimuth 0"):
+        check_views({"image_size": 32, "cameras": ["front", "left", "right"]}, _image_encoder(cameras=narrow))
+    with pytest.raises(ConfigError, match=r"the fixed views \['front'\].*random \(azimuth"):
+        check_views({"image_size": 32, "cameras": ["random:2"]},
+                    _image_encoder("fixed", dict(FRANKA_VIEWS, fixed_views=["front"])))
+    wide = HemisphereSampler(radius=(0.6, 1.2))
+    assert views_outside((), wide, FRANKA_VIEWS) and not views_outside((), HemisphereSampler(), FRANKA_VIEWS)
+    assert views_outside(("front",), None, FRANKA_VIEWS, "fixed") == []
+    check_views({"image_size": 32, "cameras": ["random:2"]}, _image_encoder(cameras=None))  # not recorded: no check

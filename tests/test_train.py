@@ -586,3 +586,35 @@ def test_default_mlp_learns_one_object_push(tmp_path):
     m = train_mod._main(cfg)
     assert m["frames"] >= 50000
     assert m["final_eval"]["success_rate"] >= 0.25 and m["final_eval"]["avg_obj_dist"] < 0.12, m
+
+
+def _updates(tr, n=4):
+    """``n`` TD3 steps on the run's own random-action replay; the losses and the critic's weights after them."""
+    torch.manual_seed(1)
+    tr.buffer.extend(tr.env.rollout(tr.task.horizon, break_when_any_done=False))
+    tr.buffer.assembler.reset()
+    losses = [tr.updater.step()["loss_qvalue"].item() for _ in range(n)]
+    return losses, torch.cat([p.detach().flatten() for p in tr.loss.qvalue_network_params.values(True, True)])
+
+
+@pytest.mark.slow  # compiling takes 1-3 minutes on a cold inductor cache
+def test_compiled_networks_train_as_the_eager_ones(tmp_path):
+    """``rl.compile=true`` changes how the networks run, not what they compute: the same seed gives the same
+    losses and weights (to float32 rounding) and the checkpointed state has the eager keys."""
+    eager = make_run(make_cfg(), tmp_path / "eager")
+    compiled = make_run(make_cfg(compile=True), tmp_path / "compiled")
+    assert compiled.actor.module._compiled_call_impl is not None
+    (l_e, w_e), (l_c, w_c) = _updates(eager), _updates(compiled)
+    assert l_c == pytest.approx(l_e, rel=1e-4, abs=1e-5)
+    # Adam's first steps are nearly sign steps of size lr (5e-4): float32 rounding in a tiny gradient can move a
+    # weight by a fraction of that, a wrong gradient by a whole lr per step
+    torch.testing.assert_close(w_c, w_e, rtol=1e-3, atol=2e-4)
+    assert compiled.loss.state_dict().keys() == eager.loss.state_dict().keys()
+
+
+def test_rl_compile_compiles_the_loss_networks_which_are_the_acting_actor(tmp_path):
+    tr = make_run(make_cfg(compile=True), tmp_path)
+    assert tr.loss.actor_network.module is tr.actor.module  # so the collecting policy runs compiled too
+    assert tr.actor.module._compiled_call_impl is not None
+    assert tr.loss.qvalue_network.module._compiled_call_impl is not None
+    assert make_run(make_cfg(), tmp_path / "eager").actor.module._compiled_call_impl is None

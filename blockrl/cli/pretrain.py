@@ -22,6 +22,7 @@ Writes ``out/checkpoint.pt`` (atomic; its ``config`` is the encoder config with 
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import os
 import random
@@ -410,11 +411,23 @@ def _resume(run: _Run) -> int:
 
 
 def trained_views(data: StepData) -> dict | None:
-    """What the encoder sees in training, for the RL env to render the same: ``{"image_size": [H, W]}``."""
+    """What the encoder sees in training, for the RL env to render the same: ``{"image_size": [H, W]}`` and, from
+    a generated dataset, ``camera_set`` and ``cameras`` (the dataset's camera ranges, ``TRAINED_VIEW_KEYS``)."""
+    from blockrl.envs.cameras import TRAINED_VIEW_KEYS
+
     train = data.train
     h, w = (getattr(train, "height", None), getattr(train, "width", None)) if hasattr(train, "height") else \
         (getattr(train, "size", None), getattr(train, "size", None))
-    return {"image_size": [int(h), int(w)]} if h and w else None
+    if not (h and w):
+        return None
+    views = {"image_size": [int(h), int(w)]}
+    manifest = Path(str(getattr(train, "root", ""))) / "manifest.json"
+    if manifest.is_file():
+        dataset = json.loads(manifest.read_text()).get("config", {}).get("dataset", {})
+        cameras = {k: dataset[k] for k in TRAINED_VIEW_KEYS if k in dataset}
+        if len(cameras) == len(TRAINED_VIEW_KEYS):
+            views.update(camera_set=train.camera_set, cameras=cameras)
+    return views
 
 
 def _save(run: _Run, step: int) -> None:
@@ -528,6 +541,9 @@ def _finish(run: _Run, p: _Progress, wall: float) -> dict:
 
 def run(cfg: DictConfig) -> dict:
     """One pretraining run (see the module doc); the metrics that ``out/metrics.json`` holds (rank 0)."""
+    from blockrl.encoders.recipes import apply_dataset_recipe
+
+    apply_dataset_recipe(cfg)  # before anything is built: the dataset's recipe at this scale
     r = _setup(cfg)
     t0 = time.perf_counter()
     progress = _train(r)

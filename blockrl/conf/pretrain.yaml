@@ -32,6 +32,8 @@ ckpt_every: ${scale.pretrain.ckpt_every}
 log_every: 10
 render_chunk: 8192
 resume: false
+dataset_recipes: ${scale.pretrain.dataset_recipes}  # per dataset (its manifest's name): values merged into this config
+                          # unless given on the command line (blockrl/encoders/recipes.py)
 mask_start: ${scale.pretrain.mask_start}  # mask losses (encoder.lambda_bg/lambda_agent) off before this step (not in the paper: from step 0
                           # they let the background slot take every ray before any object slot is informative)
 stop_at: null            # stop (with a checkpoint) after this step: time-boxed jobs, preemption tests

@@ -42,6 +42,9 @@ rl:
                                # evaluation already reached it drops at once
     lr: 1.0e-4
   fused_adam: true             # torch's fused Adam kernel (faster for many small tensors; false: foreach)
+  compile: false               # torch.compile the actor and critic networks (nn.Module.compile): fewer, fused
+                               # kernels per update (benchmarks/rl_throughput.py --compile); compiling takes 1-3
+                               # minutes at the start of every process and needs a C++ compiler on CPU
   gamma: 0.98
   tau: 0.05
   target_update: step          # step: polyak after every actor step; iteration: once per collection round (ECRL)

@@ -103,7 +103,7 @@ RL = {  # conf/train.yaml rl section
     "rl.checkpoint_every": COUNT, "rl.stop_success": Optional(FRACTION), "rl.max_minutes": Optional(POSITIVE),
     "rl.parallel": Bool(), "rl.eval_horizon": Optional(POS_INT),
     "rl.lr": POSITIVE, "rl.lr_drop.at_success": Optional(FRACTION), "rl.lr_drop.lr": POSITIVE,
-    "rl.fused_adam": Bool(), "rl.gamma": FRACTION, "rl.tau": Float(gt=0, le=1),
+    "rl.fused_adam": Bool(), "rl.compile": Bool(), "rl.gamma": FRACTION, "rl.tau": Float(gt=0, le=1),
     "rl.target_update": Choice("step", "iteration"), "rl.action_noise": Float(ge=0), "rl.epsilon": FRACTION,
     "rl.decay.final_fraction": FRACTION, "rl.decay.epoch_episodes": POS_INT, "rl.decay.start_epochs": Optional(COUNT),
     "rl.decay.end_epochs": Optional(COUNT), "rl.normalize_slots": Bool(), "rl.her_ratio": FRACTION,
@@ -143,7 +143,7 @@ PRETRAIN = {
     "optim.fused": Bool(), "eval_every": COUNT, "eval_scenes": POS_INT, "ckpt_every": COUNT, "log_every": POS_INT,
     "render_chunk": POS_INT, "resume": Bool(), "mask_start": COUNT, "stop_at": Optional(POS_INT),
     "amp": Choice("auto", "bf16", "none"), "compile": Bool(), "device": DEVICE, "threads": THREADS,
-    "progress": Bool(),
+    "progress": Bool(), "dataset_recipes": Mapping(),
 }
 
 ANALYZE = {

@@ -91,6 +91,7 @@ class MultiViewDataset(Dataset):
         if camera_set not in CAMERA_SETS:
             raise ValueError(f"camera_set={camera_set!r}; allowed values are {list(CAMERA_SETS)}")
         self.root, self.part, self.allow_partial = root, part, allow_partial
+        self.camera_set = camera_set
         self._verify = bool(verify)
         prefix = "" if camera_set == "random" else "fixed_"
         self._keys = {

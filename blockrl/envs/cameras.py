@@ -97,6 +97,11 @@ class HemisphereSampler:
         if not 0.0 < self.elevation[0] <= self.elevation[1] < 90.0:
             raise ValueError(f"elevation range {self.elevation} must lie in (0, 90) degrees")
 
+    @classmethod
+    def from_config(cls, cfg: dict | None) -> "HemisphereSampler":
+        """From a config mapping (``env.camera_sampler``; lists become the tuples the dataclass holds)."""
+        return cls(**{k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in (cfg or {}).items()})
+
     def sample(self, rng: np.random.Generator, n: int, prefix: str = "random") -> list[CameraPose]:
         poses = []
         for i in range(n):
@@ -134,3 +139,48 @@ def fixed_camera(name: str, fovy: float = 45.0) -> CameraPose:
     az, el, r = FIXED_CAMERA_SPECS[name]
     target = FIXED_CAMERA_TARGETS[name]
     return CameraPose(name, look_at(spherical_eye(target, az, el, r), target), fovy)
+
+
+#: the dataset config keys that say which views an encoder was pretrained on (``views.cameras`` of a checkpoint)
+TRAINED_VIEW_KEYS = ("camera_target", "azimuth", "elevation", "radius", "fovy", "fixed_views")
+
+
+def spherical_coords(eye, target) -> tuple[float, float, float]:
+    """``(azimuth, elevation, radius)`` of ``eye`` around ``target`` (degrees, metres), as :func:`spherical_eye`."""
+    d = np.asarray(eye, dtype=np.float64) - np.asarray(target, dtype=np.float64)
+    r = float(np.linalg.norm(d))
+    return float(np.degrees(np.arctan2(d[1], d[0]))), float(np.degrees(np.arcsin(d[2] / r))), r
+
+
+def _inside(value: float, interval, tol: float) -> bool:
+    return float(interval[0]) - tol <= value <= float(interval[1]) + tol
+
+
+def views_outside(names, sampler: "HemisphereSampler | None", trained: dict, camera_set: str = "random") -> list[str]:
+    """The env cameras an encoder never saw in pretraining, each with why (empty: every view is a trained one).
+
+    ``names``: the env's fixed cameras; ``sampler``: its hemisphere sampler when it draws ``random:N`` cameras;
+    ``trained``: the dataset's :data:`TRAINED_VIEW_KEYS`; ``camera_set``: which of the dataset's views the encoder
+    trained on (``random``: the hemisphere, ``fixed``: the stored front/left/right views). A fixed camera is a
+    trained view when the encoder trained on it, or when it lies inside the hemisphere's ranges around its
+    target (1 degree, 1 cm of slack) at the same field of view."""
+    fovy = float(trained.get("fovy", 45.0))
+    out = []
+    for name in names:
+        pose = fixed_camera(name)
+        if camera_set == "fixed":
+            if name not in (trained.get("fixed_views") or ()):
+                out.append(f"{name} (the encoder trained on the fixed views {list(trained.get('fixed_views') or [])})")
+            continue
+        az, el, r = spherical_coords(pose.position, trained["camera_target"])
+        if not (_inside(az, trained["azimuth"], 1.0) and _inside(el, trained["elevation"], 1.0)
+                and _inside(r, trained["radius"], 0.01) and abs(pose.fovy - fovy) < 1e-6):
+            out.append(f"{name} (azimuth {az:.0f}, elevation {el:.0f}, radius {r:.2f}, fovy {pose.fovy:g})")
+    if sampler is not None:
+        ranges = {k: getattr(sampler, k) for k in ("azimuth", "elevation", "radius")}
+        same_target = np.allclose(sampler.target, trained["camera_target"], atol=0.01)
+        if camera_set == "fixed" or not same_target or abs(sampler.fovy - fovy) > 1e-6 or not all(
+                _inside(lo, trained[k], 1e-6) and _inside(hi, trained[k], 1e-6) for k, (lo, hi) in ranges.items()):
+            out.append(f"random ({', '.join(f'{k} {list(v)}' for k, v in ranges.items())}, target "
+                       f"{list(sampler.target)}, fovy {sampler.fovy:g})")
+    return out

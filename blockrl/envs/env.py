@@ -150,8 +150,7 @@ class FrankaPushEnv(EnvBase):
         self.num_views = len(self.camera_names) or self.num_random_cameras
         self.sampler = AttributeSampler(split, shapes=shapes, heldout_pairs=heldout_pairs)
         self.split = split
-        self.camera_sampler = HemisphereSampler(**{k: tuple(v) if isinstance(v, (list, tuple)) else v
-                                                   for k, v in (camera_sampler or {}).items()})
+        self.camera_sampler = HemisphereSampler.from_config(camera_sampler)
         self.action_scale = float(action_scale)
         self.success_radius = float(success_radius)
         self.terminate_on_success = bool(terminate_on_success)

@@ -135,6 +135,22 @@ def make_loss(actor, critic, action_spec, rl: dict, deactivate_vmap: bool) -> TD
     return loss
 
 
+def compile_networks(loss: TD3Loss) -> None:
+    """``torch.compile`` the loss's actor and critic networks in place (``nn.Module.compile``).
+
+    The networks are a few dozen small kernels each; compiled, the layer norms, attention products and
+    activations fuse and an update launches far fewer kernels. The modules stay the same objects, so the acting
+    policy (the same actor) and the checkpoints (state dicts) are unchanged; TorchRL swaps the parameter sets in
+    and out of the compiled modules as it does for eager ones. Each network compiles a graph per case (actor or
+    critic, with or without gradients, update or acting batch), more than dynamo's default of 8 per function, after
+    which it would run the rest eagerly: the limit is raised to 64."""
+    import torch._dynamo.config
+
+    torch._dynamo.config.recompile_limit = max(int(torch._dynamo.config.recompile_limit), 64)
+    for net in (loss.actor_network.module, loss.qvalue_network.module):
+        net.compile()
+
+
 def make_adam(params, lr: float, fused: bool = True) -> torch.optim.Adam:
     """Adam over a TD3Loss parameter TensorDict; ``fused`` (one kernel for all tensors, CPU and CUDA) is the
     cheaper step for the many small tensors of these networks."""

@@ -12,7 +12,7 @@ import torch
 from blockrl.encoders.transform import encoder_kind
 from blockrl.rl.envs import env_horizon, env_success_radius, make_env, per_objects
 from blockrl.rl.exploration import DevicePolicy, ExplorationPolicy, ExplorationSchedule
-from blockrl.rl.loss import ForeachSoftUpdate, make_adam, make_loss
+from blockrl.rl.loss import ForeachSoftUpdate, compile_networks, make_adam, make_loss
 from blockrl.rl.replay import BatchSampler, make_replay
 from blockrl.rl.schedule import LrDrop
 from blockrl.rl.updater import TD3Updater
@@ -98,8 +98,9 @@ def seed_everything(seed: int) -> None:
 
 
 def check_views(env_cfg: dict, encoder) -> None:
-    """An image encoder sees in RL the image size it was pretrained on, or the run is refused (one line): slots of
-    views at another resolution are not the slots the encoder learned to make."""
+    """An image encoder sees in RL the image size and the kind of views it was pretrained on, or the run is
+    refused (one line): slots of views at another resolution, or from cameras it never saw, are not the slots the
+    encoder learned to make. (Unseen views are an evaluation setting: ``blockrl-eval`` renders them on purpose.)"""
     trained = getattr(encoder, "trained_views", None) or {}
     size = trained.get("image_size")
     if size is None or encoder_kind(encoder) != "image":
@@ -108,6 +109,20 @@ def check_views(env_cfg: dict, encoder) -> None:
     if [int(env_size), int(env_size)] != [int(v) for v in size]:
         raise ConfigError(f"env.image_size={env_size}, but the encoder was pretrained on {size[0]}x{size[1]} views: "
                           f"pass env.image_size={size[0]} (or the scale its dataset was made at)")
+    if trained.get("cameras"):
+        from blockrl.envs.cameras import HemisphereSampler, views_outside
+        from blockrl.envs.env import parse_cameras
+
+        names, num_random = parse_cameras(env_cfg.get("cameras", ("front", "left", "right")))
+        sampler = HemisphereSampler.from_config(env_cfg.get("camera_sampler")) if num_random else None
+        outside = views_outside(names, sampler, trained["cameras"], trained.get("camera_set", "random"))
+        if outside:
+            c = trained["cameras"]
+            seen = (f"the fixed views {list(c['fixed_views'])}" if trained.get("camera_set") == "fixed" else
+                    f"hemisphere views (azimuth {list(c['azimuth'])}, elevation {list(c['elevation'])}, radius "
+                    f"{list(c['radius'])} around {list(c['camera_target'])}, fovy {c['fovy']:g})")
+            raise ConfigError(f"env.cameras: the encoder was pretrained on {seen}, and these cameras lie outside: "
+                              f"{'; '.join(outside)}. Pass env.cameras inside them (unseen views: blockrl-eval)")
 
 
 def make_encoder(enc_cfg: dict, device: torch.device):
@@ -136,6 +151,8 @@ def make_learner(rl: dict, policy_factory, actor, critic, env, device) -> tuple:
     target_updater = ForeachSoftUpdate(loss, tau=float(rl["tau"]))
     actor_optim = make_adam(loss.actor_network_params, float(rl["lr"]), rl["fused_adam"])
     critic_optim = make_adam(loss.qvalue_network_params, float(rl["lr"]), rl["fused_adam"])
+    if rl["compile"]:
+        compile_networks(loss)
     return loss, target_updater, actor_optim, critic_optim
 
 

@@ -16,4 +16,9 @@ pretrain:
   mask_start: 2000     # block-slot: mask losses join once the object slots have formed (measured on clevr3d: ~2000)
   batch_size: 32
   rays_per_scene: 256
+  dataset_recipes:     # blockrl-pretrain merges the one of its data's dataset (command-line keys win)
+    franka3d:          # objects are 2% of a view (6 pixels at 32x32): a quarter of the target rays from object
+                       # pixels, block-slot's mask losses at 0.1 (docs/object-discovery.md); clevr3d needs none
+      loader: {object_ray_fraction: 0.25}
+      encoder: {lambda_bg: 0.1, lambda_agent: 0.1}
   eval_every: 500

@@ -55,4 +55,5 @@ pretrain:  # blockrl-pretrain (conf/pretrain.yaml): Table 4
   eval_every: 10000
   eval_scenes: 200
   mask_start: 0        # mask losses from this step on (scale=cpu: 2000)
+  dataset_recipes: {}  # per dataset name: config values this scale needs for it (scale=cpu: franka3d's)
   ckpt_every: 5000

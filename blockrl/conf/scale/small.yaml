@@ -60,4 +60,5 @@ pretrain:  # blockrl-pretrain (conf/pretrain.yaml)
   eval_every: 1000
   eval_scenes: 32
   mask_start: 0        # mask losses from this step on (scale=cpu: 2000)
+  dataset_recipes: {}  # per dataset name: config values this scale needs for it (scale=cpu: franka3d's)
   ckpt_every: 500
