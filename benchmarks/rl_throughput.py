@@ -24,8 +24,10 @@ sampling time, collection steps/s through the image encoder; prints ONE JSON obj
   [embed, mlp_hidden]``); ``arithmetic_floor_ms`` = ``gflop_per_update`` at that rate (small matmuls reach less
   than the peak, so this floor is the one the update's own shapes allow).
 - ``--policies`` entries may carry policy options after colons, e.g. ``bt:slot_tokens=all``
-  (``policy.slot_tokens=all``); ``--compile`` times every policy with ``rl.compile=true`` (the networks under
-  ``torch.compile``), and ``compile_s`` is the wall time of the first steps, compilation included.
+  (``policy.slot_tokens=all``). ``--compile`` also builds each policy's run with ``rl.compile=true`` (the networks
+  under ``torch.compile``) and times both in alternating rounds in one process (so load hits both alike): the
+  policy's ``compiled`` entry has its times, ``floor_ratio``, ``cpu_speedup`` over eager, and ``compile_s``, the
+  wall time of its first steps, compilation included. Every time is a median over 5 rounds.
 - ``collection``: env steps/s of ``Collector`` over ``SerialEnv(n)`` of the rendering ``FrankaPushEnv`` (3 views)
   with the frozen image encoder (a randomly initialised block-slot SceneModel at ``--encoder-scale``) as the
   ``EncoderTransform``, the EIT actor with exploration noise as the policy; and the same env without encoder.
@@ -35,6 +37,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import time
 import warnings
 
@@ -62,7 +65,8 @@ def _timed(fn, n):
     return (time.perf_counter() - t) / n, (time.process_time() - c) / n
 
 
-def update_rates(policy, args) -> dict:
+def _filled_run(policy: str, args, compiled: bool):
+    """A ``blockrl-train`` run of ``policy`` (``NAME:KEY=VALUE...``) with 16 random-action episodes in its replay."""
     from omegaconf import OmegaConf
 
     from blockrl.rl.run import make_run
@@ -71,29 +75,51 @@ def update_rates(policy, args) -> dict:
     cfg = OmegaConf.to_container(_compose([
         "encoder=state", f"policy={name}", f"env.num_objects={args.num_objects}", f"scale={args.scale}",
         "out=/tmp/blockrl-rl-throughput", f"rl.batch_size={args.batch_size}", "rl.num_envs=4", "wandb=false",
-        "device=cpu", f"rl.compile={str(bool(args.compile)).lower()}", *(f"policy.{o}" for o in options)]),
-        resolve=True)
+        "device=cpu", f"rl.compile={str(compiled).lower()}", *(f"policy.{o}" for o in options)]), resolve=True)
     threads = torch.get_num_threads()
     run = make_run(cfg, "/tmp/blockrl-rl-throughput")  # writes nothing: no training loop, no checkpoint
     torch.set_num_threads(threads)  # TorchRL's batched envs change torch's thread count when they start or stop
-    while run.buffer.num_episodes < 16:  # random-action episodes fill the buffer
+    while run.buffer.num_episodes < 16:
         run.buffer.extend(run.env.rollout(run.task.horizon, break_when_any_done=False))
         run.buffer.assembler.reset()
+    run.env.close()
+    torch.set_num_threads(threads)
     t0 = time.perf_counter()
     for _ in range(int(run.rl["policy_delay"])):  # both step kinds once: compiles every graph when rl.compile is on
         run.updater.step()
-    compile_s = time.perf_counter() - t0
+    return run, time.perf_counter() - t0
+
+
+def _interleaved(steps: dict, n: int, rounds: int = 5) -> dict:
+    """Median (wall, cpu) seconds per call of each step, timed in alternating rounds so load hits all alike."""
+    times = {k: [] for k in steps}
+    for _ in range(rounds):
+        for k, fn in steps.items():
+            times[k].append(_timed(fn, max(1, n // rounds)))
+    return {k: tuple(statistics.median(t[i] for t in v) for i in (0, 1)) for k, v in times.items()}
+
+
+def update_rates(policy, args) -> dict:
+    run, _ = _filled_run(policy, args, compiled=False)
     flops = update_flops(run)
-    wall, cpu = _timed(run.updater.step, args.updates)
+    steps = {"eager": run.updater.step}
+    if args.compile:
+        compiled, compile_s = _filled_run(policy, args, compiled=True)
+        steps["compiled"] = compiled.updater.step
+    timed = _interleaved(steps, args.updates)
+    wall, cpu = timed["eager"]
     s_wall, s_cpu = _timed(lambda: run.buffer.sample(args.batch_size), 20)
-    run.env.close()
-    torch.set_num_threads(threads)
-    return {"policy": policy, "compile": bool(args.compile), "compile_s": compile_s, "updates_per_s": 1 / wall, "ms_per_update": 1000 * wall,
-            "cpu_s_per_update": cpu, "flops_per_update": flops, "gflop_per_update": flops / 1e9,
-            "gflops_reached": flops / cpu / 1e9,
-            "her_sample_ms": 1000 * s_wall, "her_sample_cpu_ms": 1000 * s_cpu,
-            "actor_params": sum(p.numel() for p in run.actor.parameters()),
-            "slots": [run.layout.num_slots, run.layout.slot_dim]}
+    row = {"policy": policy, "updates_per_s": 1 / wall, "ms_per_update": 1000 * wall,
+           "cpu_s_per_update": cpu, "flops_per_update": flops, "gflop_per_update": flops / 1e9,
+           "gflops_reached": flops / cpu / 1e9,
+           "her_sample_ms": 1000 * s_wall, "her_sample_cpu_ms": 1000 * s_cpu,
+           "actor_params": sum(p.numel() for p in run.actor.parameters()),
+           "slots": [run.layout.num_slots, run.layout.slot_dim]}
+    if args.compile:
+        c_wall, c_cpu = timed["compiled"]
+        row["compiled"] = {"ms_per_update": 1000 * c_wall, "cpu_s_per_update": c_cpu, "compile_s": compile_s,
+                           "cpu_speedup": cpu / c_cpu}
+    return row
 
 
 def update_flops(run) -> float:
@@ -264,6 +290,9 @@ def main() -> None:
         row["arithmetic_floor_ms"] = 1000 * row["gflop_per_update"] / rate["gflops"]
         row["matmul_peak_gflops"] = peak["gflops"]
         row["floor_ratio"] = row["cpu_s_per_update"] / (row["flops_per_update"] / (peak["gflops"] * 1e9))
+        if "compiled" in row:
+            row["compiled"]["floor_ratio"] = row["compiled"]["cpu_s_per_update"] / (
+                row["flops_per_update"] / (peak["gflops"] * 1e9))
     if not args.skip_collection:
         out["collection"] = collection_rates(args)
     out["load_avg_1min_end"] = os.getloadavg()[0]
