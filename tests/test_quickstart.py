@@ -10,6 +10,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 from blockrl.cli import quickstart
+from blockrl.cli import stages as pipeline
 from blockrl.cli.quickstart import report_command, stage_command, stages
 from blockrl.utils.cli import _preflight
 from blockrl.utils.errors import UserError
@@ -131,8 +132,8 @@ def _fake_stages(monkeypatch, calls: list[list[str]], fail: str | None = None):
         out.mkdir(parents=True, exist_ok=True)
         (out / "metrics.json").write_text("{}")
         return subprocess.CompletedProcess(cmd, 0)
-    monkeypatch.setattr(quickstart.subprocess, "run", run)
-    monkeypatch.setattr(quickstart, "_script", lambda name: f"/bin/{name}")
+    monkeypatch.setattr(pipeline.subprocess, "run", run)
+    monkeypatch.setattr(pipeline, "_script", lambda name: f"/bin/{name}")
 
 
 def _cfg(out: Path):

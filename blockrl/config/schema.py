@@ -180,6 +180,13 @@ QUICKSTART = {
         "generate", "pretrain", "analyze", "train_state", "train_image", "eval_state", "eval_image")},
 }
 
+STUDY = {
+    "scale": group_options("scale"), "dataset": group_options("dataset"), "num_objects": Int(1, MAX_OBJECTS),
+    "frames": POS_INT, "seeds": ListOf(SEED, min_len=1), "rows": ListOf(group_options("experiment"), min_len=1), "pretrain_steps": Mapping(),
+    "eval_episodes": POS_INT, "eval_seeds": POS_INT,
+    **{f"stage_overrides.{s}": ListOf(Str()) for s in ("generate", "pretrain", "analyze", "train", "eval")},
+}
+
 TOOLS: dict[str, tuple[dict, ...]] = {
     "train": (COMMON, TRAIN, ENV, POLICY, ENCODER),
     "eval": (COMMON, EVAL),
@@ -189,6 +196,7 @@ TOOLS: dict[str, tuple[dict, ...]] = {
     "render": (COMMON, RENDER, ENV),
     "report": (COMMON, REPORT),
     "quickstart": (COMMON, QUICKSTART),
+    "study": (COMMON, STUDY),
 }
 
 REQUIRED_TEXT = {  # what to give for a required (???) key, by key

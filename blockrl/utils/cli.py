@@ -36,9 +36,9 @@ from blockrl.utils.errors import UserError, is_user_error, one_line
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 # per tool: the file resume=true continues (None: no resume), and whether the wrapper guards ``out`` (generate
-# and quickstart resume by rerunning the same command and guard their folders themselves)
+# quickstart and study resume by rerunning the same command and guard their folders themselves)
 RESUME_FILE = {"train": "checkpoint.pt", "pretrain": "checkpoint.pt"}
-SELF_GUARDED = ("generate", "quickstart")
+SELF_GUARDED = ("generate", "quickstart", "study")
 _HYDRA_FLAGS = ("help", "hydra_help", "cfg", "info", "shell_completion", "multirun", "experimental_rerun",
                 "config_path", "config_name", "config_dir")
 
@@ -286,8 +286,9 @@ generate = hydra_main("generate", "blockrl.cli.generate:main")
 render = hydra_main("render", "blockrl.cli.render:main")
 report = hydra_main("report", "blockrl.cli.report:main")
 quickstart = hydra_main("quickstart", "blockrl.cli.quickstart:main")
+study = hydra_main("study", "blockrl.cli.study:main")
 COMMANDS = {"train": train, "eval": eval, "pretrain": pretrain, "analyze": analyze, "generate": generate,
-            "render": render, "report": report, "quickstart": quickstart}
+            "render": render, "report": report, "quickstart": quickstart, "study": study}
 
 if __name__ == "__main__":  # python -m blockrl.utils.cli <tool> key=value ...
     if len(sys.argv) < 2 or sys.argv[1] not in COMMANDS:
