@@ -2,12 +2,15 @@
 
     .venv/bin/python benchmarks/encoder_throughput.py [--reps 3] [--threads 2] [--skip-scales]
 
-- ``reference_step_ms``: one training step (forward, backward, Adam) of OUR SceneModel at the issue's Reference
+- ``reference_step_ms``: one training step (forward, backward, Adam) of OUR SceneModel at the Reference
   config (3 input views 64x64, batch 8, 1024 target rays/scene, 5 slots of 64, 15+15 octaves, conv stem
   183->96->192 | 192->192->384 | 384->384->768 + 1x1 to 768, 2 transformer layers 12x64 / MLP 1536, decoder with
   2 cross-attention layers on 180-dim queries, mixer/render width 64), with every lever on; ``naive_reference_step_ms``
   the same config with every lever off (one fused first conv, NCHW, fp32, broadcast mixer, for-each Adam), measured in the same
-  process, interleaved, so both see the same machine load. ``levers`` adds the levers one at a time. Each is
+  process, interleaved, so both see the same machine load. ``levers`` adds the levers one at a time. ``--amp``
+  follows ``blockrl-pretrain``'s ``amp`` (``auto``: bf16 autocast only on CPUs with native bf16, else the whole
+  ladder in fp32, the path pretraining takes there; ``amp_path`` says which was timed). ``--public-osrt-ms``: a
+  time for the public OSRT step measured on this machine, reported as ``ratio_vs_public_osrt``. Each is
   given as wall time and as process CPU time (``*_cpu_ms``): with ``--threads 1`` the CPU time is what the step
   costs regardless of other jobs sharing the cores; wall time on a busy machine is inflated by them.
 - ``tiny`` / ``small``: training steps/s and peak RSS of ``scale=tiny|small`` blockslot models (fresh processes).
@@ -38,7 +41,7 @@ REF = dict(num_slots=5, slot_dim=64, num_agent_slots=1, slot_update="vanilla", s
            encoder=dict(conv_blocks=[[96, 192], [192, 384], [384, 768]], out_dim=768, depth=2, heads=12, dim_head=64,
                         mlp_dim=1536),
            decoder=dict(depth=2, heads=12, dim_head=5, mlp_dim=128, mix_dim=64, render_hidden=64, render_layers=4))
-PUBLIC_OSRT_MS = 1700.0
+AMP = os.environ.get("BLOCKRL_BENCH_AMP", "auto")  # --amp, passed to the worker processes
 
 
 def _rss_mb() -> float:
@@ -86,17 +89,22 @@ def _median(xs):
 
 
 def reference(reps: int) -> dict:
-    """Lever ladder at the reference config, interleaved round-robin so load changes hit every variant."""
+    """Lever ladder at the reference config, interleaved round-robin so load changes hit every variant.
+
+    The bf16 rung and the rungs after it autocast to bf16 only where pretraining's ``amp`` would (``--amp auto``:
+    CPUs with native bf16, :func:`blockrl.cli.pretrain.cpu_has_fast_bf16`); elsewhere the ladder stays fp32, the
+    path ``blockrl-pretrain`` takes there, and ``amp_path`` says which one was timed."""
     torch.manual_seed(0)
     batch = _batch(8, 3, 64, 1024)
     split = dict(channels_last=True, stem_mode="split")
+    bf16 = _bf16_flag()
     ladder = [  # (name, model options, bf16 autocast, fused Adam)
         ("naive", dict(naive=True), False, False),
         ("+channels_last", dict(naive=True, encoder=dict(channels_last=True)), False, False),
         ("+split_first_conv", dict(naive=True, encoder=split), False, False),
-        ("+bf16_autocast", dict(naive=True, encoder=split), True, False),
-        ("+einsum_mixer", dict(), True, False),
-        ("+fused_adam (ours)", dict(), True, True),
+        *([("+bf16_autocast", dict(naive=True, encoder=split), True, False)] if bf16 else []),
+        ("+einsum_mixer", dict(), bf16, False),
+        ("+fused_adam (ours)", dict(), bf16, True),
     ]
     steps = {}
     for name, kw, bf16, fused in ladder:
@@ -122,16 +130,17 @@ def reference(reps: int) -> dict:
     return {"reference_step_ms": ours, "naive_reference_step_ms": naive,
             "reference_step_cpu_ms": med_cpu[names[-1]], "naive_reference_step_cpu_ms": med_cpu["naive"],
             "speedup_vs_naive_cpu": round(med_cpu["naive"] / med_cpu[names[-1]], 2),
-            "speedup_vs_naive": round(naive / ours, 2), "ratio_vs_public_osrt_1700ms": round(ours / PUBLIC_OSRT_MS, 3),
-            "meets_half_of_public_osrt": ours <= PUBLIC_OSRT_MS / 2, "levers": levers,
+            "speedup_vs_naive": round(naive / ours, 2), "levers": levers,
+            "amp": AMP, "amp_path": "bf16" if bf16 else "fp32",
             "all_times_ms": {k: [round(x) for x in v] for k, v in times.items()},
             "bf16_cpu": _bf16_flag()}
 
 
 def _bf16_flag() -> bool:
+    """bf16 autocast as ``blockrl-pretrain amp=AMP`` would use it on this CPU."""
     from blockrl.cli.pretrain import cpu_has_fast_bf16
 
-    return cpu_has_fast_bf16()
+    return AMP == "bf16" or (AMP == "auto" and cpu_has_fast_bf16())
 
 
 def scale_run(scale: str, reps: int) -> dict:
@@ -244,9 +253,9 @@ WORKERS = {"reference": reference, "tiny": lambda r: scale_run("tiny", r), "smal
            "encode": encode_latency, "mixer": mixer_bench, "gru": gru_bench}
 
 
-def _spawn(name: str, reps: int, threads: int) -> dict:
+def _spawn(name: str, reps: int, threads: int, amp: str) -> dict:
     cmd = [sys.executable, __file__, "--worker", name, "--reps", str(reps), "--threads", str(threads)]
-    res = subprocess.run(cmd, capture_output=True, text=True)
+    res = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "BLOCKRL_BENCH_AMP": amp})
     if res.returncode != 0:
         return {"error": res.stderr.strip().splitlines()[-1] if res.stderr.strip() else f"exit {res.returncode}"}
     return json.loads(res.stdout.strip().splitlines()[-1])
@@ -259,6 +268,10 @@ def main() -> None:
                     help="torch threads (1: CPU time per step is meaningful even when other jobs share the cores)")
     ap.add_argument("--worker", choices=sorted(WORKERS))
     ap.add_argument("--only", nargs="*", choices=sorted(WORKERS), help="run only these parts")
+    ap.add_argument("--amp", choices=("auto", "bf16", "none"), default="auto",
+                    help="as blockrl-pretrain's amp: auto autocasts to bf16 only on CPUs with native bf16")
+    ap.add_argument("--public-osrt-ms", type=float, default=None,
+                    help="the public OSRT step's time measured on this machine (reported as a ratio to ours)")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     if a.worker:
@@ -268,12 +281,15 @@ def main() -> None:
         return
     load0 = os.getloadavg()
     parts = a.only or ["reference", "tiny", "small", "encode", "mixer", "gru"]
-    results = {p: _spawn(p, a.reps, a.threads) for p in parts}
+    results = {p: _spawn(p, a.reps, a.threads, a.amp) for p in parts}
     ref = results.pop("reference", {})
+    if a.public_osrt_ms and "reference_step_ms" in ref:
+        ref["ratio_vs_public_osrt"] = round(ref["reference_step_ms"] / a.public_osrt_ms, 3)
+        ref["meets_half_of_public_osrt"] = ref["reference_step_ms"] <= a.public_osrt_ms / 2
     out = {"machine": machine_info(), **{k: ref[k] for k in (
                                    "reference_step_ms", "naive_reference_step_ms", "speedup_vs_naive",
                                    "reference_step_cpu_ms", "naive_reference_step_cpu_ms", "speedup_vs_naive_cpu",
-                                   "ratio_vs_public_osrt_1700ms", "meets_half_of_public_osrt") if k in ref},
+                                   "amp", "amp_path", "ratio_vs_public_osrt", "meets_half_of_public_osrt") if k in ref},
            "levers": ref.get("levers"), "reference_all_times_ms": ref.get("all_times_ms"),
            "reference_error": ref.get("error"), "tiny": results.get("tiny"), "small": results.get("small"),
            "encode_latency_ms_3views_64px_batch1": results.get("encode"), "mixer": results.get("mixer"),

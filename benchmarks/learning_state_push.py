@@ -15,8 +15,9 @@ refuses before launching anything. A run stops at ``--frames`` (default: the sca
 ``--target`` success (``rl.stop_success``; default 0.9 for 1 object and 0.7 for 2 or more), or at ``--minutes``
 (``rl.max_minutes``). The JSON reports,
 per task: the evaluation success rate (deterministic actor, ``rl.eval_episodes`` goals on the ID/train split)
-at every evaluation and at each multiple of 10k env steps (the last evaluation at or before it), and the env
-steps and minutes at which the target was first reached (``null`` if not reached).
+at every evaluation and at each multiple of 10k env steps (the last evaluation at or before it), the env steps
+and minutes at which the target was first reached (``null`` if not reached), the same for each of the success
+levels 0.5, 0.7, 0.8 and 0.9 (``to_level``), and the last three evaluations (``last_three``: does it stay?).
 
 ``--hold-frames N``: a run that reaches the target trains on for N more env steps (a ``resume=true`` of it
 without the stop), and the JSON adds the evaluations after the first hit (``after_target``: their count, min and
@@ -53,6 +54,15 @@ def read_evals(csv_path: Path) -> list[dict]:
     return out
 
 
+LEVELS = (0.5, 0.7, 0.8, 0.9)  # success levels whose first frames and minutes every task reports
+
+
+def first_at(evals: list[dict], level: float) -> dict | None:
+    """The first evaluation at or above ``level``: its frames and minutes (None: never reached)."""
+    hit = next((e for e in evals if e["success_rate"] >= level), None)
+    return {"frames": hit["frames"], "minutes": hit["minutes"]} if hit else None
+
+
 def summarize(evals: list[dict], target: float) -> dict:
     hit = next((e for e in evals if e["success_rate"] >= target), None)
     per10k = {}
@@ -66,6 +76,8 @@ def summarize(evals: list[dict], target: float) -> dict:
             "best_success": max((e["success_rate"] for e in evals), default=None),
             "frames_to_target": hit["frames"] if hit else None,
             "minutes_to_target": hit["minutes"] if hit else None,
+            "to_level": {str(level): first_at(evals, level) for level in LEVELS},
+            "last_three": [e["success_rate"] for e in evals[-3:]],
             "after_target": after_target(evals, hit)}
 
 

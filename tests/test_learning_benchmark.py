@@ -27,6 +27,10 @@ def test_summary_finds_the_first_hit_and_what_comes_after_it():
     assert s["success_per_10k"] == {"10000": 0.2, "20000": 0.92, "30000": 0.96}
     assert s["final_success"] == 0.96 and s["best_success"] == 0.96
     assert s["after_target"] == {"evals": 2, "min_success": 0.8, "mean_success": 0.88}
+    assert s["to_level"] == {"0.5": {"frames": 20_000, "minutes": 20.0}, "0.7": {"frames": 20_000, "minutes": 20.0},
+                             "0.8": {"frames": 20_000, "minutes": 20.0}, "0.9": {"frames": 20_000, "minutes": 20.0}}
+    assert s["last_three"] == [0.92, 0.8, 0.96]
+    assert bench.summarize(_evals([(10_000, 0.6)]), 0.9)["to_level"]["0.7"] is None
     missed = bench.summarize(evals, 0.99)
     assert missed["frames_to_target"] is None and missed["after_target"] is None
 
