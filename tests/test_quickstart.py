@@ -132,7 +132,18 @@ def _fake_stages(monkeypatch, calls: list[list[str]], fail: str | None = None):
         out.mkdir(parents=True, exist_ok=True)
         (out / "metrics.json").write_text("{}")
         return subprocess.CompletedProcess(cmd, 0)
+    class Popen:  # a stage run beside the others: the same fake, its exit code read at wait()
+        def __init__(self, cmd, **kwargs):
+            self.code = run(cmd).returncode
+
+        def wait(self):
+            return self.code
+
+        def terminate(self):
+            pass
+
     monkeypatch.setattr(pipeline.subprocess, "run", run)
+    monkeypatch.setattr(pipeline.subprocess, "Popen", Popen)
     monkeypatch.setattr(pipeline, "_script", lambda name: f"/bin/{name}")
 
 
@@ -148,8 +159,8 @@ def test_rerun_skips_finished_stages_and_rebuilds_the_report(tmp_path, monkeypat
     closing = f"[blockrl-quickstart] done: the report is {tmp_path / 'report' / 'report.md'}"
     lines = capsys.readouterr().out.splitlines()
     assert lines[-1] == closing and lines.count(closing) == 1 and len(lines) == 9  # 8 commands echoed, 1 closing
-    assert [Path(c[0]).name for c in calls] == ["blockrl-generate", "blockrl-pretrain", "blockrl-analyze",
-                                               "blockrl-train", "blockrl-train", "blockrl-eval", "blockrl-eval",
+    assert [Path(c[0]).name for c in calls] == ["blockrl-train", "blockrl-generate", "blockrl-pretrain",
+                                               "blockrl-analyze", "blockrl-train", "blockrl-eval", "blockrl-eval",
                                                "blockrl-report"]
     assert [c[1:] for c in calls[:-1]] == [a[1:] for a in _plan(tmp_path).values()]  # no flag on a fresh run
     assert all(isinstance(s, float) for s in first["stage_seconds"].values())
@@ -170,3 +181,31 @@ def test_a_failed_stage_stops_the_quickstart_with_where_to_look(tmp_path, monkey
                                          + str(tmp_path / "analysis")):
         quickstart.run_quickstart(_cfg(tmp_path))
     assert Path(calls[-1][0]).name == "blockrl-analyze" and not (tmp_path / "metrics.json").exists()
+
+
+def _sh(script: str, out: Path) -> list[str]:
+    return ["sh", "-c", script, f"out={out}"]  # sh's $0 is the out= argument: the stage runner's folder
+
+
+def test_a_stage_run_beside_the_others_is_awaited_by_the_one_that_needs_it_and_its_failure_stops_there(tmp_path):
+    plan = [("early", _sh("sleep 0.2; exit 4", tmp_path / "a")), ("middle", _sh("exit 0", tmp_path / "b")),
+            ("needs", _sh("exit 0", tmp_path / "c"))]
+    with pytest.raises(SystemExit, match=r"stage 'early' failed \(exit 4\)"):
+        pipeline.run_stages("[t]", tmp_path, plan, _sh("exit 0", tmp_path / "r"), "t", beside={"early": "needs"})
+    assert (tmp_path / "early.log").is_file() and not (tmp_path / "metrics.json").exists()
+
+
+def test_a_failing_stage_stops_the_stage_running_beside_it(tmp_path, monkeypatch):
+    started = []
+    real = pipeline.Background.__init__
+
+    def spy(self, *args, **kwargs):
+        real(self, *args, **kwargs)
+        started.append(self.proc)
+
+    monkeypatch.setattr(pipeline.Background, "__init__", spy)
+    plan = [("early", _sh("sleep 30", tmp_path / "a")), ("bad", _sh("exit 3", tmp_path / "b")),
+            ("needs", _sh("exit 0", tmp_path / "c"))]
+    with pytest.raises(SystemExit, match=r"stage 'bad' failed \(exit 3\)"):
+        pipeline.run_stages("[t]", tmp_path, plan, _sh("exit 0", tmp_path / "r"), "t", beside={"early": "needs"})
+    assert started[0].wait(timeout=5) != 0  # terminated, not left running for 30 s

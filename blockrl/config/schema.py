@@ -175,7 +175,8 @@ def group_options(group: str) -> Choice:
 
 QUICKSTART = {
     **{g: group_options(g) for g in ("scale", "dataset", "encoder", "policy")},
-    "pretrain_steps": POS_INT, "state_frames": POS_INT, "image_frames": POS_INT, "eval_episodes": POS_INT,
+    "pretrain_steps": POS_INT, "state_frames": POS_INT, "state_policy": group_options("policy"),
+    "state_scale": group_options("scale"), "state_eval_every": COUNT, "state_eval_episodes": POS_INT, "image_frames": POS_INT, "eval_episodes": POS_INT,
     "eval_seeds": POS_INT, **{f"stage_overrides.{s}": ListOf(Str()) for s in (
         "generate", "pretrain", "analyze", "train_state", "train_image", "eval_state", "eval_image")},
 }
