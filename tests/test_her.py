@@ -471,3 +471,11 @@ def test_storage_slice_is_a_view_of_the_stored_episodes():
     assert view.shape[0] == buf.stored_episodes
     view.get("action")[0, 0] = 5.0
     assert torch.equal(buf.storage[0].get("action")[0], torch.full((3,), 5.0))
+
+
+def test_bytes_per_transition_counts_the_stored_keys_and_no_images():
+    assert HERReplayBuffer(100, 5).bytes_per_transition() is None  # nothing stored yet
+    buf, _ = _filled()
+    floats = 3 * N * D + 3 * K * 2 + 3 + 1  # slots, goal and next slots; 3 goal tensors; action; reward
+    bools = 4  # is_success, done, terminated, truncated
+    assert buf.bytes_per_transition() == 4 * floats + bools

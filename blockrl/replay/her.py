@@ -172,6 +172,14 @@ class HERReplayBuffer:
         self.num_episodes = 0
         self.generator = torch.Generator().manual_seed(seed)
 
+    def bytes_per_transition(self) -> int | None:
+        """Bytes the storage holds per env step (slots, goals, action, reward, flags; no images), or None while
+        empty: what a replay of ``N`` transitions costs in memory, about ``N`` times this."""
+        if self.num_episodes == 0:
+            return None
+        row = self.storage[:1]
+        return int(sum(t.element_size() * t.numel() for t in row.values(True, True)) // self.T)
+
     # ---------------------------------------------------------------- writing
     def __len__(self) -> int:
         """Stored transitions."""

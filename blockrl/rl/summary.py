@@ -15,7 +15,7 @@ def finish(run, status: str, error: str | None = None) -> dict:
          "minutes": s["elapsed_s"] / 60, "best_eval_success": s["best_success"], "final_eval": s["last_eval"],
          "num_objects": run.task.num_objects, "horizon": run.task.horizon,
          "policy": getattr(run.policy_factory, "name", "?"), "encoder": encoder_kind(run.encoder),
-         "machine": machine_info()}
+         "replay_bytes_per_transition": run.buffer.bytes_per_transition(), "machine": machine_info()}
     if error:
         m["error"] = error
     write_metrics(run.out, m)
