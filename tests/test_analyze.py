@@ -172,6 +172,7 @@ def test_oracle_analysis_exact_numbers_and_checkpoint(tmp_path, spheres):
     assert m["fg_ari_objects"] == m["multi_view"]["fg_ari_objects"] == m["table7"]["multi_view"]["fg_ari_objects"]
     assert m["D"] > 0.75 and m["C"] > 0.75 and m["I"] > 0.6
     assert m["position_blocks"] == [3, 4] and not m["position_blocks_fallback"]
+    assert m["position_r2"]["blocks"] == [3, 4] and m["position_r2"]["r2_blocks"] > 0.5  # the oracle's x, y blocks
     imp = np.array(m["multi_view"]["dci"]["importance"])  # blocks x factors (shape, size, color, x, y)
     assert imp.argmax(0).tolist() == [1, 2, 0, 3, 4]
     # the checkpoint is only read; the layout goes to the analysis' own layout.json
@@ -340,3 +341,8 @@ def test_the_closing_line_puts_the_probes_accuracy_beside_d():
     assert probe_note({"probe_train_accuracy": 1.0, "probe_test_accuracy": 0.2}).endswith(
         "test 0.20; the probes overfit: raise num_scenes)")
     assert probe_note({"D": None}) == ""
+    from blockrl.cli.analyze import position_note
+
+    assert position_note({"position_r2": {"r2_blocks": 0.812, "r2_all_units": 0.93}}) == \
+        " (x, y R^2 0.81 from them, 0.93 from the whole slot)"
+    assert position_note({}) == ""

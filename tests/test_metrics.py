@@ -261,3 +261,18 @@ def test_rl_metrics_are_the_task_functions_in_float64():
     np.testing.assert_array_equal(is_success(ach, des, 0.06).numpy(), rl.success(ach, des, 0.06) == 1)
     with pytest.raises(ValueError, match=r"must both be \[..., K, 2\] positions"):
         rl.reward(np.zeros((2, 2)), np.zeros((2, 3)))
+
+
+def test_position_r2_is_high_from_the_block_holding_position_and_near_zero_from_noise():
+    from blockrl.metrics.dci import position_r2
+
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-0.2, 0.2, size=(400, 2))
+    noise = rng.normal(size=(400, 4))
+    codes = np.concatenate([noise[:, :2], xy + 0.005 * rng.normal(size=(400, 2)), noise[:, 2:]], 1)  # 3 blocks of 2
+    good = position_r2(codes, xy, [1], num_blocks=3, n_estimators=50)
+    bad = position_r2(codes, xy, [0], num_blocks=3, n_estimators=50)
+    assert good["r2_blocks"] > 0.95 and good["r2_all_units"] > 0.9 and good["test_objects"] == 100
+    assert bad["r2_blocks"] < 0.1
+    with pytest.raises(ValueError, match="do not split into 4 blocks"):
+        position_r2(codes, xy, [1], num_blocks=4)

@@ -377,6 +377,27 @@ def _swaps_and_kmeans(a: _Analysis, multi: Collected, dci: DCIResult) -> None:
         a.files.extend(sorted(str(p) for p in (a.out / "kmeans").glob("block_*.png")))
 
 
+def position_note(m: dict) -> str:
+    """`` (x, y R^2 0.81 from them, 0.93 from the whole slot)`` for the closing line, when it was measured."""
+    r = m.get("position_r2")
+    return "" if not r else f" (x, y R^2 {r['r2_blocks']:.2f} from them, {r['r2_all_units']:.2f} from the whole slot)"
+
+
+def _position_r2(a: _Analysis, multi: Collected) -> None:
+    """``position_r2``: how well the chosen position blocks hold the objects' x, y on the analysed scenes (what BT
+    reads positions from once matching has left them out), beside the whole slot's R^2."""
+    blocks, names = a.metrics.get("position_blocks"), list(multi.factor_names)
+    if not blocks or "x" not in names or "y" not in names or len(multi.codes) < 8:
+        return
+    from blockrl.metrics.dci import position_r2
+
+    d = a.cfg.dci
+    factors = np.stack(multi.factors)
+    xy = factors[:, [names.index("x"), names.index("y")]].astype(np.float64)
+    a.metrics["position_r2"] = position_r2(np.stack(multi.codes), xy, blocks, a.num_blocks, float(d.train_frac),
+                                           int(d.n_estimators), int(d.max_depth), int(d.seed))
+
+
 def _write_layout(a: _Analysis, dci: DCIResult | None) -> None:
     """``OUT/layout.json``: the model's layout with the position blocks DCI finds dominated by x and y (layouts
     with blocks), and the summary behind them; ``blockrl-train encoder.layout=OUT`` adopts it. The checkpoint is
@@ -455,6 +476,7 @@ def run_analysis(cfg: DictConfig, model=None) -> dict:
     if dci is not None:
         _swaps_and_kmeans(a, multi, dci)
     _write_layout(a, dci)
+    _position_r2(a, multi)
     _pretrain_curves(a)
     a.metrics["files"] = [str(Path(f).relative_to(a.out)) for f in a.files]
     a.metrics["wall_s"] = time.time() - t0
@@ -472,7 +494,8 @@ def job(cfg: DictConfig) -> None:
     m = run_analysis(cfg)
     print(f"[blockrl-analyze] PSNR {m['psnr']:.2f}  FG-ARI {m['fg_ari']:.3f}  object FG-ARI {m['fg_ari_objects']:.3f}  "
           f"D {_num(m['D'])}  C {_num(m['C'])}  I {_num(m['I'])}{probe_note(m)}  "
-          f"position blocks {m.get('position_blocks')} -> {cfg.out}/metrics.json, {cfg.out}/{LAYOUT_FILE}")
+          f"position blocks {m.get('position_blocks')}{position_note(m)} -> {cfg.out}/metrics.json, "
+          f"{cfg.out}/{LAYOUT_FILE}")
 
 
 def _num(v) -> str:

@@ -190,3 +190,35 @@ def find_position_blocks(
         keep = int(np.argmin(share))  # the least position-like block stays static
         blocks = [b for b in blocks if b != keep]
     return blocks, fallback
+
+
+def position_r2(codes: np.ndarray, positions: np.ndarray, blocks: Sequence[int], num_blocks: int,
+                train_frac: float = 0.75, n_estimators: int = 100, max_depth: int = 3, seed: int = 0) -> dict:
+    """How well ``blocks`` of the codes hold the objects' position: test R^2 of a gradient-boosted regressor per
+    coordinate (``sklearn``), from those blocks' units and, for comparison, from the whole code; the same
+    train/test split as :func:`compute_dci` (``seed``, ``train_frac``). ``positions``: ``[P, C]`` (x, y)."""
+    from sklearn.ensemble import GradientBoostingRegressor
+    from sklearn.metrics import r2_score
+
+    codes, positions = np.asarray(codes, dtype=np.float64), np.asarray(positions, dtype=np.float64)
+    p, d = codes.shape
+    if d % num_blocks:
+        raise ValueError(f"codes of {d} units do not split into {num_blocks} blocks")
+    bd = d // num_blocks
+    units = [u for b in blocks for u in range(int(b) * bd, (int(b) + 1) * bd)]
+    if not units:
+        raise ValueError("position_r2 needs at least one block")
+    order = np.random.default_rng(seed).permutation(p)
+    n_train = int(p * train_frac)
+    tr, te = order[:n_train], order[n_train:]
+
+    def r2(x: np.ndarray) -> float:
+        scores = []
+        for c in range(positions.shape[1]):
+            model = GradientBoostingRegressor(n_estimators=n_estimators, max_depth=max_depth, random_state=seed)
+            model.fit(x[tr], positions[tr, c])
+            scores.append(r2_score(positions[te, c], model.predict(x[te])))
+        return float(np.mean(scores))
+
+    return {"blocks": [int(b) for b in blocks], "r2_blocks": r2(codes[:, units]), "r2_all_units": r2(codes),
+            "test_objects": int(len(te))}
