@@ -479,3 +479,26 @@ def test_bytes_per_transition_counts_the_stored_keys_and_no_images():
     floats = 3 * N * D + 3 * K * 2 + 3 + 1  # slots, goal and next slots; 3 goal tensors; action; reward
     bools = 4  # is_success, done, terminated, truncated
     assert buf.bytes_per_transition() == 4 * floats + bools
+
+
+def test_n_step_rows_sum_the_discounted_rewards_of_their_window_and_end_at_its_last_step():
+    T, n, gamma = 5, 3, 0.9
+    buf = HERReplayBuffer(50 * T, T, her_ratio=0.5, success_radius=0.04, seed=0, n_step=n, gamma=gamma,
+                          reward_scale=2.0)
+    col = FakeCollector(3, T, 7, seed=0)
+    for _ in range(8):
+        buf.extend(col.batch())
+    s = buf.sample(512)
+    ep, t, steps = s["episode"], s["step"], s["steps_to_next_obs"].squeeze(-1)
+    end = torch.minimum(t + n, buf.lengths[ep]) - 1
+    assert torch.equal(steps, end - t + 1) and (steps >= 1).all() and (steps < n).any() and (steps == n).any()
+    assert torch.equal(s["next", "slots"][..., 0, 2], (end + 1).float())  # slots[..., 2] holds the step: end's next
+    stored = buf.storage[:]
+    for i in range(0, 512, 37):
+        ach = stored["next", "achieved_goal"][ep[i], t[i]:end[i] + 1]
+        r = -(ach - s["desired_goal"][i]).norm(dim=-1).mean(-1)
+        want = 2.0 * sum(gamma ** j * r[j] for j in range(len(r)))
+        assert s["next", "reward"][i].item() == pytest.approx(want.item(), rel=1e-5, abs=1e-6)
+        assert torch.equal(s["next", "achieved_goal"][i], stored["next", "achieved_goal"][ep[i], end[i]])
+    with pytest.raises(ValueError, match="n_step must be >= 1"):
+        HERReplayBuffer(100, 5, n_step=0)

@@ -618,3 +618,16 @@ def test_rl_compile_compiles_the_loss_networks_which_are_the_acting_actor(tmp_pa
     assert tr.actor.module._compiled_call_impl is not None
     assert tr.loss.qvalue_network.module._compiled_call_impl is not None
     assert make_run(make_cfg(), tmp_path / "eager").actor.module._compiled_call_impl is None
+
+
+def test_an_n_step_row_bootstraps_with_gamma_to_the_power_of_its_steps():
+    """The replay's ``steps_to_next_obs`` reaches TorchRL's TD(0) estimator: target = R + gamma^m Q'(s_{t+m})."""
+    loss, _ = _loss(target_value_range=None)
+    batch = _batch(reward=-0.1)
+    torch.manual_seed(0)
+    _, one = loss.value_loss(batch.clone())
+    three = batch.clone()
+    three.set("steps_to_next_obs", torch.full((8, 1), 3))
+    torch.manual_seed(0)
+    _, meta = loss.value_loss(three)
+    torch.testing.assert_close(meta["target_value"] + 0.1, 0.98 ** 2 * (one["target_value"] + 0.1))

@@ -68,6 +68,8 @@ rl:
                                # distances only (a probe with env.moving_order=first; success counts every object)
   her_relabel_objects: null    # null: HER relabels every object's goal; N: only the first N objects' (the rest keep
                                # the episode's goal; a probe with env.moving_order=first; needs encoder=state)
+  n_step: 1                    # not in the paper (1): n-step returns, the relabelled rewards of n steps summed and
+                               # the bootstrap discounted by gamma^n (blockrl/replay/her.py)
   utd_ratio: 0.5               # gradient steps per env transition
   policy_delay: 2
   target_noise: 0.2

@@ -109,7 +109,7 @@ RL = {  # conf/train.yaml rl section
     "rl.decay.end_epochs": Optional(COUNT), "rl.normalize_slots": Bool(), "rl.her_ratio": FRACTION,
     "rl.moved_fraction": FRACTION, "rl.shuffle_tags": Bool(), "rl.her_goal_source": Optional(Choice(*GOAL_SOURCES)),
     "rl.her_objects": Choice(*HER_OBJECTS), "rl.reward_objects": Optional(POS_INT),
-    "rl.her_relabel_objects": Optional(POS_INT), "rl.utd_ratio": POSITIVE, "rl.policy_delay": POS_INT,
+    "rl.her_relabel_objects": Optional(POS_INT), "rl.utd_ratio": POSITIVE, "rl.n_step": POS_INT, "rl.policy_delay": POS_INT,
     "rl.target_noise": Float(ge=0), "rl.target_noise_clip": Float(ge=0), "rl.action_l2": Float(ge=0),
     "rl.reward_scale": POSITIVE, "rl.target_value_range": Optional(Interval()),
     "rl.loss_function": Choice(*LOSS_FUNCTIONS), "rl.demo_episodes": COUNT,

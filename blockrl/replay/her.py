@@ -120,6 +120,12 @@ class HERReplayBuffer:
             distractors then keep their real goal (where they started) in relabelled rows too, where joint
             relabelling would ask, after a bump, to push a distractor to where it was bumped. A probe of what those
             hindsight rows cost. Needs ``goal_source="encoder"``, as ``her_objects="independent"`` does.
+        n_step: n-step returns (not in the paper, which uses 1): a sampled transition from step t sums the
+            (relabelled) rewards of steps t..t+n-1, discounted by ``gamma``, and its ``next`` state is that of step
+            t+n-1 (the episode's last step where the episode ends sooner); ``steps_to_next_obs`` holds the number of
+            steps, from which TorchRL's TD(0) estimator discounts the bootstrap by ``gamma ** steps``. The goal of a
+            row is fixed before the window is read, so hindsight goals stay consistent along it.
+        gamma: the discount of the rewards inside an n-step window (the loss's gamma).
         seed: seeds the sampling generator (saved and restored with :meth:`state_dict`).
     """
 
@@ -129,7 +135,7 @@ class HERReplayBuffer:
                  keys: Sequence = DEFAULT_KEYS, seed: int = 0, device: str | torch.device = "cpu",
                  reward_scale: float = 1.0, moved_fraction: float = 0.0, moved_threshold: float = 0.02,
                  her_objects: str = "joint", reward_objects: int | None = None,
-                 relabel_objects: int | None = None) -> None:
+                 relabel_objects: int | None = None, n_step: int = 1, gamma: float = 0.98) -> None:
         if not 0.0 <= her_ratio <= 1.0:
             raise ValueError(f"her_ratio must be in [0, 1], got {her_ratio}")
         if not 0.0 <= moved_fraction < 1.0:
@@ -153,6 +159,9 @@ class HERReplayBuffer:
             raise ValueError("relabel_objects needs goal_source='encoder' (goal slots computed from per-object "
                              "positions, as encoder=state does); an image encoder's future slots cannot be split")
         self.relabel_objects = None if relabel_objects is None else int(relabel_objects)
+        if int(n_step) < 1:
+            raise ValueError(f"n_step must be >= 1, got {n_step}")
+        self.n_step, self.gamma = int(n_step), float(gamma)
         if max_episode_steps < 1 or capacity < max_episode_steps:
             raise ValueError(f"capacity ({capacity}) must hold at least one episode of {max_episode_steps} steps")
         self.T = int(max_episode_steps)
@@ -279,11 +288,15 @@ class HERReplayBuffer:
                 goal_slots = sample.get("goal_slots")
                 goal_slots[rows] = self.goal_fn(sample[rows]).to(goal_slots.dtype)
                 sample.set("goal_slots", goal_slots)
-        achieved = sample.get(("next", "achieved_goal"))
         n = self.reward_objects or k
         if n > k:
             raise ValueError(f"reward_objects={n} but the stored episodes have {k} objects")
-        reward = push_reward(achieved[..., :n, :], desired[..., :n, :]) * self.reward_scale
+        if self.n_step > 1:
+            reward = self._n_step_window(sample, ep, t, lengths, desired, n)
+        else:
+            achieved = sample.get(("next", "achieved_goal"))
+            reward = push_reward(achieved[..., :n, :], desired[..., :n, :]) * self.reward_scale
+        achieved = sample.get(("next", "achieved_goal"))
         sample.set(("next", "reward"), reward.to(sample.get(("next", "reward")).dtype).reshape(
             sample.get(("next", "reward")).shape))
         succ = sample.get(("next", "is_success"))
@@ -297,6 +310,26 @@ class HERReplayBuffer:
         sample.set("object_goal_step", goal_t)
         sample.set("goal_step", goal_t.max(-1).values)
         return sample
+
+    def _n_step_window(self, sample: TensorDictBase, ep: torch.Tensor, t: torch.Tensor, lengths: torch.Tensor,
+                       desired: torch.Tensor, n_reward: int) -> torch.Tensor:
+        """The discounted reward of steps t..end (``end = min(t + n_step, L) - 1``) under the row's goal; moves the
+        sample's ``next`` entries to step ``end`` and sets ``steps_to_next_obs``."""
+        n = self.n_step
+        end = torch.minimum(t + n, lengths) - 1
+        offsets = torch.arange(n)
+        idx = (t[:, None] + offsets).minimum(end[:, None])  # [B, n]: the window's steps (the last one repeated)
+        ach = self._stored([("next", "achieved_goal")])[ep[:, None].expand(-1, n), idx].get(("next", "achieved_goal"))
+        rewards = push_reward(ach[..., :n_reward, :].to(desired.dtype), desired[:, None, :n_reward, :])
+        steps = end - t + 1
+        weights = torch.where(offsets[None] < steps[:, None], self.gamma ** offsets.to(rewards.dtype), 0.0)
+        last = self.storage[ep, end]
+        for key in last.get("next").keys(include_nested=True, leaves_only=True):
+            key = key if isinstance(key, tuple) else (key,)
+            if ("next", *key) != ("next", "reward"):
+                sample.set(("next", *key), last.get(("next", *key)))
+        sample.set("steps_to_next_obs", steps.reshape(-1, 1))
+        return (rewards * weights).sum(-1) * self.reward_scale
 
     # ---------------------------------------------------------------- checkpoints
     def state_dict(self) -> dict:

@@ -46,7 +46,8 @@ def make_replay(rl: dict, encoder, *, num_objects: int, horizon: int, radius: fl
                                reward_scale=float(rl["reward_scale"]), device=device,
                                moved_fraction=float(rl["moved_fraction"] or 0.0),
                                her_objects=str(rl["her_objects"] or "joint"),
-                               reward_objects=rl["reward_objects"], relabel_objects=rl["her_relabel_objects"])
+                               reward_objects=rl["reward_objects"], relabel_objects=rl["her_relabel_objects"],
+                               n_step=int(rl["n_step"]), gamma=float(rl["gamma"]))
     size = int(per_objects(rl["buffer_size"], num_objects, "rl.buffer_size"))
     main = buffer(max(size, horizon), seed=seed)
     demo_episodes = int(rl["demo_episodes"] or 0)
