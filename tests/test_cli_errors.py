@@ -188,3 +188,19 @@ def test_help_answers_without_importing_torch():
     assert res.returncode == 0, res.stderr
     assert "== Configuration groups ==" in res.stdout and "policy: bt, eit, mlp" in res.stdout
     assert res.stdout.strip().splitlines()[-1] == "TORCH False"
+
+
+def test_under_torchrun_only_rank_0_guards_the_output_folder(tmp_path, monkeypatch):
+    """Both ranks start at once: rank 1 must not refuse the folder rank 0's marker has just made a started run."""
+    from blockrl.utils.cli import _guard
+    from blockrl.utils.errors import UserError
+    from blockrl.utils.io import write_marker
+
+    cfg = {"out": str(tmp_path)}
+    write_marker(tmp_path, "pretrain", argv=["blockrl-pretrain"])
+    (tmp_path / "pretrain.log").write_text("")
+    monkeypatch.setenv("RANK", "0")
+    with pytest.raises(UserError, match="holds a started blockrl-pretrain run"):
+        _guard(cfg, "pretrain")
+    monkeypatch.setenv("RANK", "1")
+    assert _guard(cfg, "pretrain")["out"] == tmp_path

@@ -201,6 +201,9 @@ def _guard(cfg, tool: str, keep: tuple[str, ...] = ()) -> dict[str, Any]:
     from blockrl.utils.io import _out_path, guard_out, remove_stale_tmp
 
     out = cfg.get("out")
+    if os.environ.get("RANK", "0") != "0":  # under torchrun, rank 0 guards the folder (the others would find its
+        path = _out_path(out)               # marker there, a race that refused the second rank's start)
+        return {"out": path, "before": _names(path)}
     if tool in SELF_GUARDED:
         path = _out_path(out)
         if path.is_dir():
