@@ -74,6 +74,10 @@ def hydra_main(config_name: str, fn: Callable[[Any], Any] | str, tool: str | Non
         os.environ.setdefault("TORCHRL_CONSOLE_STREAM", "stderr")
         with report_user_errors(prog, _debug("debug=true" in [a.lower() for a in sys.argv[1:]])):
             preflight.update(_preflight(config_name, tool, sys.argv[1:]))
+        if not _owns_out():  # Hydra's start-up files of the other ranks go to a throwaway folder, not into out
+            import tempfile
+
+            sys.argv += [f"hydra.run.dir={tempfile.mkdtemp(prefix=f'{prog}-rank')}", "hydra.output_subdir=null"]
         import hydra
 
         hydra.main(config_path=str(CONF), config_name=config_name, version_base="1.3")(task)()
@@ -201,9 +205,8 @@ def _guard(cfg, tool: str, keep: tuple[str, ...] = ()) -> dict[str, Any]:
     from blockrl.utils.io import _out_path, guard_out, remove_stale_tmp
 
     out = cfg.get("out")
-    if os.environ.get("RANK", "0") != "0":  # under torchrun, rank 0 guards the folder (the others would find its
-        path = _out_path(out)               # marker there, a race that refused the second rank's start)
-        return {"out": path, "before": _names(path)}
+    if not _owns_out():  # rank 0 guards it (another rank would find rank 0's marker there and refuse the start)
+        return {"out": _out_path(out), "before": None}
     if tool in SELF_GUARDED:
         path = _out_path(out)
         if path.is_dir():
@@ -212,6 +215,13 @@ def _guard(cfg, tool: str, keep: tuple[str, ...] = ()) -> dict[str, Any]:
     resume, overwrite = bool(cfg.get("resume", False)), bool(cfg.get("overwrite", False))
     path, _ = guard_out(out, tool, resume=resume, overwrite=overwrite, resume_file=RESUME_FILE.get(tool), keep=keep)
     return {"out": path, "before": _names(path)}
+
+
+def _owns_out() -> bool:
+    """Whether this process owns ``out``: always, except under torchrun, where rank 0 alone guards, marks and
+    writes the folder, and the other ranks leave no file in it (each rank checking a folder its siblings are
+    starting in refuses the later ones)."""
+    return os.environ.get("RANK", "0") == "0"
 
 
 def _names(path: Path) -> frozenset | None:
@@ -252,6 +262,8 @@ def _run_tool(fn: Callable[[Any], Any], cfg, tool: str, path: Path, before: froz
     ``before``: the names the folder held before this command (``None``: it did not exist)."""
     from blockrl.utils.io import write_marker
 
+    if not _owns_out():
+        return fn(cfg)
     path.mkdir(parents=True, exist_ok=True)
     if tool not in SELF_GUARDED:
         write_marker(path, tool)
