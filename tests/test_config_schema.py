@@ -80,6 +80,11 @@ def test_train_bad_value_names_key_value_and_what_is_allowed(override, message):
     (["env.num_objects=1", "rl.reward_objects=2"], "rl.reward_objects=2: must be <= env.num_objects (1)"),
     (["rl.shuffle_tags=true", "encoder.identity=factors"],
      "rl.shuffle_tags=true: needs encoder=state with encoder.identity=index (encoder.identity=factors)"),
+    (["env.num_objects=2", "rl.curriculum.moving_objects=[1]"],
+     "rl.curriculum.moving_objects=[1] must end at the task, env.num_objects=2 moving objects"),
+    (["env.num_objects=2", "rl.curriculum.moving_objects=[1,2]", "env.moving_objects=1"],
+     "rl.curriculum.moving_objects=[1, 2] and env.moving_objects=1 both set how many objects move in training; "
+     "set one of them"),
 ])
 def test_train_values_that_contradict_each_other(overrides, message):
     with pytest.raises(ConfigError) as err:

@@ -70,6 +70,13 @@ rl:
                                # the episode's goal; a probe with env.moving_order=first; needs encoder=state)
   n_step: 1                    # not in the paper (1): n-step returns, the relabelled rewards of n steps summed and
                                # the bootstrap discounted by gamma^n (blockrl/replay/her.py)
+  curriculum:                  # not in the paper: objects that move per training episode, stage by stage
+    moving_objects: null       # null: off; e.g. [1, 2]: one mover (the other object's goal is its start) until the
+                               # training success over the last `window` episodes reaches advance_at, then both
+                               # (blockrl/rl/curriculum.py; evaluation always runs the configured task)
+    advance_at: 0.5
+    window: 40                 # training episodes
+    max_stage_frames: null     # advance after this many frames in a stage whatever the success (null: never)
   utd_ratio: 0.5               # gradient steps per env transition
   policy_delay: 2
   target_noise: 0.2

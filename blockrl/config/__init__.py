@@ -108,9 +108,19 @@ def _check_train(values: dict) -> None:
     for key in ("frames", "rl.buffer_size"):
         _per_object_entry(values, key)
     _heads_divide(values)
+    _check_curriculum(values)
     if values.get("rl.shuffle_tags") and values.get("encoder.identity") != "index":
         raise ConfigError("rl.shuffle_tags=true: needs encoder=state with encoder.identity=index "
                           f"(encoder.identity={show(values.get('encoder.identity'))})")
+
+
+def _check_curriculum(values: dict) -> None:
+    stages, k = values.get("rl.curriculum.moving_objects"), values.get("env.num_objects")
+    if stages is None or not isinstance(k, int):
+        return
+    from blockrl.rl.curriculum import check_stages  # torch-free
+
+    check_stages(stages, k, values.get("env.moving_objects"))
 
 
 def _heads_divide(values: dict) -> None:

@@ -136,10 +136,7 @@ class FrankaPushEnv(EnvBase):
         if action_scale <= 0 or control_hz <= 0 or success_radius <= 0:
             raise ValueError("action_scale, control_hz and success_radius must be positive")
         self.num_objects = int(num_objects)
-        if moving_objects is not None and not 1 <= int(moving_objects) <= self.num_objects:
-            raise ValueError(f"moving_objects must be in 1..num_objects={self.num_objects} (or null), "
-                             f"got {moving_objects}")
-        self.moving_objects = self.num_objects if moving_objects is None else int(moving_objects)
+        self.set_moving_objects(moving_objects)
         if moving_order not in MOVING_ORDERS:
             raise ValueError(f"moving_order={moving_order!r}; allowed values are {list(MOVING_ORDERS)}")
         self.moving_order = moving_order
@@ -255,6 +252,14 @@ class FrankaPushEnv(EnvBase):
             if self.with_segmentation:
                 out["segmentation"] = torch.from_numpy(seg)
         return out
+
+    def set_moving_objects(self, moving_objects: int | None) -> None:
+        """How many objects get a goal away from their start from the next reset on (None: all of them); what
+        ``rl.curriculum`` changes between stages."""
+        if moving_objects is not None and not 1 <= int(moving_objects) <= self.num_objects:
+            raise ValueError(f"moving_objects must be in 1..num_objects={self.num_objects} (or null), "
+                             f"got {moving_objects}")
+        self.moving_objects = self.num_objects if moving_objects is None else int(moving_objects)
 
     # ------------------------------------------------------------------ EnvBase
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:

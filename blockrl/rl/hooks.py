@@ -7,6 +7,7 @@ collected batch, ``row``: the ``train.csv`` row being built, which it may extend
 from __future__ import annotations
 
 from blockrl.rl.checkpoint import save_best, save_run
+from blockrl.rl.curriculum import Curriculum
 from blockrl.rl.diagnostics import actor_critic_probe, done_object_probe
 from blockrl.rl.envs import make_env
 from blockrl.rl.evaluation import evaluate
@@ -133,6 +134,9 @@ def make_hooks(run, progress=None) -> tuple[list, EvalHook, CheckpointHook, list
     rl, total = run.rl, run.task.frames
     evaluation = EvalHook(rl["eval_every"], rl["eval_episodes"], rl["eval_envs"], total, progress)
     hooks = [ProbeHook(), evaluation, BestHook(), LrDropHook()]
+    curriculum = Curriculum.from_config(rl, run.task.env_cfg, run.task.num_objects)
+    if curriculum is not None:
+        hooks.insert(0, curriculum)
     stops = []
     if rl["stop_success"] is not None:
         stops.append(StopAtSuccess(rl["stop_success"]))
