@@ -610,6 +610,12 @@ def test_compiled_networks_train_as_the_eager_ones(tmp_path):
     # weight by a fraction of that, a wrong gradient by a whole lr per step
     torch.testing.assert_close(w_c, w_e, rtol=1e-3, atol=2e-4)
     assert compiled.loss.state_dict().keys() == eager.loss.state_dict().keys()
+    # the learning probes take input gradients through the compiled actor (retain_graph across action dims)
+    from blockrl.rl.diagnostics import actor_critic_probe
+
+    data = compiled.env.rollout(compiled.task.horizon, break_when_any_done=False)
+    probe = actor_critic_probe(compiled.loss, data, compiled.task.action_scale, compiled.normalizer)
+    assert probe["actor/sens_obj"] >= 0
 
 
 def test_rl_compile_compiles_the_loss_networks_which_are_the_acting_actor(tmp_path):

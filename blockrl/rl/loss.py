@@ -143,10 +143,14 @@ def compile_networks(loss: TD3Loss) -> None:
     policy (the same actor) and the checkpoints (state dicts) are unchanged; TorchRL swaps the parameter sets in
     and out of the compiled modules as it does for eager ones. Each network compiles a graph per case (actor or
     critic, with or without gradients, update or acting batch), more than dynamo's default of 8 per function, after
-    which it would run the rest eagerly: the limit is raised to 64."""
+    which it would run the rest eagerly: the limit is raised to 64. Donated buffers (a memory saving of
+    AOTAutograd) are turned off: with them a compiled backward refuses ``retain_graph=True``, which the learning
+    probes' input gradients need (``blockrl/rl/diagnostics.py``), and these networks' activations are small."""
     import torch._dynamo.config
+    import torch._functorch.config
 
     torch._dynamo.config.recompile_limit = max(int(torch._dynamo.config.recompile_limit), 64)
+    torch._functorch.config.donated_buffer = False
     for net in (loss.actor_network.module, loss.qvalue_network.module):
         net.compile()
 
