@@ -9,8 +9,13 @@
   the same config with every lever off (one fused first conv, NCHW, fp32, broadcast mixer, for-each Adam), measured in the same
   process, interleaved, so both see the same machine load. ``levers`` adds the levers one at a time. ``--amp``
   follows ``blockrl-pretrain``'s ``amp`` (``auto``: bf16 autocast only on CPUs with native bf16, else the whole
-  ladder in fp32, the path pretraining takes there; ``amp_path`` says which was timed). ``--public-osrt-ms``: a
-  time for the public OSRT step measured on this machine, reported as ``ratio_vs_public_osrt``. Each is
+  ladder in fp32, the path pretraining takes there; ``amp_path`` says which was timed). ``--public-osrt CHECKOUT``
+  times the public OSRT step (github.com/stelzner/osrt at the same config, ``benchmarks/public_osrt.py``; fetch
+  it with ``git clone https://github.com/stelzner/osrt /tmp/osrt-public && .venv/bin/pip install einops``) in
+  the same rounds: ``public_osrt_step_ms``, ``ratio_vs_public_osrt`` (CPU time); ``--public-osrt-ms`` takes a
+  time measured elsewhere instead. ``reference_gflop_per_step`` (counted), ``matmul_peak_gflops`` (this CPU, one
+  thread, measured here), ``reference_floor_ms`` (those FLOPs at that peak), ``floor_ratio`` (our step's CPU time
+  over it) and ``half_public_osrt_vs_floor`` (below 1: half the public step is faster than our FLOPs allow). Each is
   given as wall time and as process CPU time (``*_cpu_ms``): with ``--threads 1`` the CPU time is what the step
   costs regardless of other jobs sharing the cores; wall time on a busy machine is inflated by them.
 - ``tiny`` / ``small``: training steps/s and peak RSS of ``scale=tiny|small`` blockslot models (fresh processes).
@@ -42,6 +47,7 @@ REF = dict(num_slots=5, slot_dim=64, num_agent_slots=1, slot_update="vanilla", s
                         mlp_dim=1536),
            decoder=dict(depth=2, heads=12, dim_head=5, mlp_dim=128, mix_dim=64, render_hidden=64, render_layers=4))
 AMP = os.environ.get("BLOCKRL_BENCH_AMP", "auto")  # --amp, passed to the worker processes
+PUBLIC_OSRT = os.environ.get("BLOCKRL_BENCH_PUBLIC_OSRT")  # --public-osrt, likewise
 
 
 def _rss_mb() -> float:
@@ -111,6 +117,12 @@ def reference(reps: int) -> dict:
         torch.manual_seed(0)
         steps[name] = _stepper(_model(REF, **kw), batch, bf16, fused)
         steps[name]()  # warm-up (oneDNN primitive creation)
+    if PUBLIC_OSRT:
+        from public_osrt import public_stepper
+
+        torch.manual_seed(0)
+        steps["public_osrt"] = public_stepper(PUBLIC_OSRT, REF, batch)
+        steps["public_osrt"]()
     times = {k: [] for k in steps}
     cpu = {k: [] for k in steps}
     for _ in range(reps):
@@ -121,7 +133,12 @@ def reference(reps: int) -> dict:
             cpu[name].append(1000 * (time.process_time() - c))
     med = {k: round(_median(v), 1) for k, v in times.items()}
     med_cpu = {k: round(_median(v), 1) for k, v in cpu.items()}
+    public = {}
+    if PUBLIC_OSRT:
+        public = {"public_osrt_step_ms": med.pop("public_osrt"), "public_osrt_step_cpu_ms": med_cpu.pop("public_osrt")}
     names = list(med)
+    floor = arithmetic_floor({"naive": steps["naive"], "ours": steps[names[-1]],
+                              **({"public_osrt": steps["public_osrt"]} if PUBLIC_OSRT else {})})
     levers = {n: {"step_ms": med[n], "speedup_vs_previous": round(med[names[i - 1]] / med[n], 2) if i else 1.0,
                   "step_cpu_ms": med_cpu[n],
                   "cpu_speedup_vs_previous": round(med_cpu[names[i - 1]] / med_cpu[n], 2) if i else 1.0}
@@ -130,10 +147,32 @@ def reference(reps: int) -> dict:
     return {"reference_step_ms": ours, "naive_reference_step_ms": naive,
             "reference_step_cpu_ms": med_cpu[names[-1]], "naive_reference_step_cpu_ms": med_cpu["naive"],
             "speedup_vs_naive_cpu": round(med_cpu["naive"] / med_cpu[names[-1]], 2),
-            "speedup_vs_naive": round(naive / ours, 2), "levers": levers,
+            "speedup_vs_naive": round(naive / ours, 2), "levers": levers, **public, **floor,
+            "floor_ratio": round(med_cpu[names[-1]] / floor["reference_floor_ms"], 2),
             "amp": AMP, "amp_path": "bf16" if bf16 else "fp32",
             "all_times_ms": {k: [round(x) for x in v] for k, v in times.items()},
             "bf16_cpu": _bf16_flag()}
+
+
+def arithmetic_floor(steps: dict) -> dict:
+    """FLOPs of one step of each model (``FlopCounterMode``: forward and backward; Adam's few elementwise ops are
+    not counted) and this CPU's one-thread float32 matmul peak, measured here: ``reference_floor_ms`` is our step's
+    work at that peak, the time no kernel can beat at these FLOPs."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from blockrl.utils.machine import matmul_peak
+
+    gflop = {}
+    for name, fn in steps.items():
+        with FlopCounterMode(display=False) as counter:
+            fn()
+        gflop[name] = counter.get_total_flops() / 1e9
+    peak = matmul_peak()["gflops"]
+    out = {"matmul_peak_gflops": round(peak, 1), "reference_floor_ms": round(1000 * gflop["ours"] / peak, 1),
+           **{f"{'reference' if k == 'ours' else k}_gflop_per_step": round(v, 1) for k, v in gflop.items()}}
+    if "public_osrt" in gflop:
+        out["public_osrt_floor_ms"] = round(1000 * gflop["public_osrt"] / peak, 1)
+    return out
 
 
 def _bf16_flag() -> bool:
@@ -253,12 +292,30 @@ WORKERS = {"reference": reference, "tiny": lambda r: scale_run("tiny", r), "smal
            "encode": encode_latency, "mixer": mixer_bench, "gru": gru_bench}
 
 
-def _spawn(name: str, reps: int, threads: int, amp: str) -> dict:
+def _spawn(name: str, reps: int, threads: int, amp: str, public_osrt: str | None = None) -> dict:
     cmd = [sys.executable, __file__, "--worker", name, "--reps", str(reps), "--threads", str(threads)]
-    res = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "BLOCKRL_BENCH_AMP": amp})
+    env = {**os.environ, "BLOCKRL_BENCH_AMP": amp, **({"BLOCKRL_BENCH_PUBLIC_OSRT": public_osrt} if public_osrt else {})}
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env)
     if res.returncode != 0:
         return {"error": res.stderr.strip().splitlines()[-1] if res.stderr.strip() else f"exit {res.returncode}"}
     return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def public_comparison(ref: dict, public_ms: float | None) -> dict:
+    """Ours against the public OSRT step: timed in this run (CPU time, interleaved) or given (``--public-osrt-ms``).
+    ``half_public_osrt_vs_floor`` < 1 says half the public step is below our step's arithmetic floor here, so no
+    kernel can make ours twice as fast as theirs at these FLOPs."""
+    if "public_osrt_step_cpu_ms" in ref:
+        public, ours, source = ref["public_osrt_step_cpu_ms"], ref["reference_step_cpu_ms"], "timed in this run (CPU)"
+    elif public_ms and "reference_step_ms" in ref:
+        public, ours, source = public_ms, ref["reference_step_ms"], "--public-osrt-ms (wall)"
+    else:
+        return {}
+    out = {"public_osrt_source": source, "ratio_vs_public_osrt": round(ours / public, 3),
+           "meets_half_of_public_osrt": ours <= public / 2}
+    if "reference_floor_ms" in ref:
+        out["half_public_osrt_vs_floor"] = round(public / 2 / ref["reference_floor_ms"], 2)
+    return out
 
 
 def main() -> None:
@@ -270,9 +327,17 @@ def main() -> None:
     ap.add_argument("--only", nargs="*", choices=sorted(WORKERS), help="run only these parts")
     ap.add_argument("--amp", choices=("auto", "bf16", "none"), default="auto",
                     help="as blockrl-pretrain's amp: auto autocasts to bf16 only on CPUs with native bf16")
+    ap.add_argument("--public-osrt", default=None, metavar="CHECKOUT",
+                    help="a checkout of github.com/stelzner/osrt: its step is timed beside ours, interleaved "
+                         "(benchmarks/public_osrt.py says how to fetch it)")
     ap.add_argument("--public-osrt-ms", type=float, default=None,
-                    help="the public OSRT step's time measured on this machine (reported as a ratio to ours)")
+                    help="the public OSRT step's time measured elsewhere on this machine (without --public-osrt)")
     a = ap.parse_args()
+    if a.public_osrt:
+        from public_osrt import import_osrt
+
+        import_osrt(a.public_osrt)  # a bad checkout is refused before any timing starts
+        a.public_osrt = os.path.abspath(os.path.expanduser(a.public_osrt))
     torch.set_num_threads(a.threads)
     if a.worker:
         import blockrl  # noqa: F401  (runtime set-up)
@@ -281,15 +346,17 @@ def main() -> None:
         return
     load0 = os.getloadavg()
     parts = a.only or ["reference", "tiny", "small", "encode", "mixer", "gru"]
-    results = {p: _spawn(p, a.reps, a.threads, a.amp) for p in parts}
+    results = {p: _spawn(p, a.reps, a.threads, a.amp, a.public_osrt) for p in parts}
     ref = results.pop("reference", {})
-    if a.public_osrt_ms and "reference_step_ms" in ref:
-        ref["ratio_vs_public_osrt"] = round(ref["reference_step_ms"] / a.public_osrt_ms, 3)
-        ref["meets_half_of_public_osrt"] = ref["reference_step_ms"] <= a.public_osrt_ms / 2
+    ref.update(public_comparison(ref, a.public_osrt_ms))
     out = {"machine": machine_info(), **{k: ref[k] for k in (
                                    "reference_step_ms", "naive_reference_step_ms", "speedup_vs_naive",
                                    "reference_step_cpu_ms", "naive_reference_step_cpu_ms", "speedup_vs_naive_cpu",
-                                   "amp", "amp_path", "ratio_vs_public_osrt", "meets_half_of_public_osrt") if k in ref},
+                                   "amp", "amp_path", "matmul_peak_gflops", "reference_gflop_per_step",
+                                   "naive_gflop_per_step", "reference_floor_ms", "floor_ratio",
+                                   "public_osrt_step_ms", "public_osrt_step_cpu_ms", "public_osrt_gflop_per_step",
+                                   "public_osrt_floor_ms", "public_osrt_source", "ratio_vs_public_osrt",
+                                   "meets_half_of_public_osrt", "half_public_osrt_vs_floor") if k in ref},
            "levers": ref.get("levers"), "reference_all_times_ms": ref.get("all_times_ms"),
            "reference_error": ref.get("error"), "tiny": results.get("tiny"), "small": results.get("small"),
            "encode_latency_ms_3views_64px_batch1": results.get("encode"), "mixer": results.get("mixer"),

@@ -45,7 +45,7 @@ import blockrl  # noqa: F401  (MUJOCO_GL, import order)
 import torch
 
 from blockrl.utils.logging import library_logs_to_stderr
-from blockrl.utils.machine import machine_info
+from blockrl.utils.machine import machine_info, matmul_peak
 
 
 def _compose(overrides):
@@ -131,20 +131,6 @@ def update_flops(run) -> float:
         for _ in range(delay):
             run.updater.step()
     return counter.get_total_flops() / delay
-
-
-def matmul_peak(size: int) -> dict:
-    """GFLOP/s of a ``size x size`` float32 matmul on one thread (best of 3 CPU-timed calls, after a warm-up):
-    the arithmetic peak the updates are measured against."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        a, b = torch.randn(size, size), torch.randn(size, size)
-        torch.mm(a, b)
-        best = min(_timed(lambda: torch.mm(a, b), 1)[1] for _ in range(3))
-    finally:
-        torch.set_num_threads(threads)
-    return {"size": size, "threads": 1, "gflops": 2 * size ** 3 / best / 1e9}
 
 
 def fp32_matmul_rate(args) -> dict:

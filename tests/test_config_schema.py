@@ -80,6 +80,7 @@ def test_train_bad_value_names_key_value_and_what_is_allowed(override, message):
     (["env.num_objects=1", "rl.reward_objects=2"], "rl.reward_objects=2: must be <= env.num_objects (1)"),
     (["rl.shuffle_tags=true", "encoder.identity=factors"],
      "rl.shuffle_tags=true: needs encoder=state with encoder.identity=index (encoder.identity=factors)"),
+    (["policy=eit", "policy.critic=bt"], "policy.critic=bt: policy=eit takes one of eit, mlp"),
     (["env.num_objects=2", "rl.curriculum.moving_objects=[1]"],
      "rl.curriculum.moving_objects=[1] must end at the task, env.num_objects=2 moving objects"),
     (["env.num_objects=2", "rl.curriculum.moving_objects=[1,2]", "env.moving_objects=1"],
@@ -137,7 +138,7 @@ def test_allowed_words_equal_the_code_constants():
     from blockrl.envs.cameras import FIXED_CAMERA_SPECS
     from blockrl.envs.env import MAX_OBJECTS, MOVING_ORDERS
     from blockrl.policies.bt import ACTION_ENCODERS, SLOT_TOKENS
-    from blockrl.policies.factory import BT_CRITICS
+    from blockrl.policies.factory import BT_CRITICS, EIT_CRITICS
     from blockrl.policies.matching import MATCHERS
     from blockrl.policies.per_object import CRITIC_FORMS, PER_OBJECT_STATIC
     from blockrl.replay.her import GOAL_SOURCES, HER_OBJECTS
@@ -148,7 +149,7 @@ def test_allowed_words_equal_the_code_constants():
              (schema.SLOT_INITS, INIT_MODES), (schema.IDENTITIES, IDENTITIES), (schema.SHAPES, SHAPES),
              (schema.SPLITS, SPLITS), (schema.FIXED_CAMERAS, tuple(FIXED_CAMERA_SPECS)),
              (schema.MOVING_ORDERS, MOVING_ORDERS), (schema.ACTION_ENCODERS, ACTION_ENCODERS),
-             (schema.SLOT_TOKENS, SLOT_TOKENS), (schema.BT_CRITICS, BT_CRITICS), (schema.MATCHERS, MATCHERS),
+             (schema.SLOT_TOKENS, SLOT_TOKENS), (schema.BT_CRITICS, BT_CRITICS), (schema.EIT_CRITICS, EIT_CRITICS), (schema.MATCHERS, MATCHERS),
              (schema.CRITIC_FORMS, CRITIC_FORMS), (schema.PER_OBJECT_STATIC, PER_OBJECT_STATIC),
              (schema.GOAL_SOURCES, GOAL_SOURCES), (schema.HER_OBJECTS, HER_OBJECTS)]
     for ours, theirs in pairs:

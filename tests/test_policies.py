@@ -220,8 +220,24 @@ def test_bt_critic_option_builds_eit_critic_and_keeps_bt_actor():
     assert out.shape == (4, 1)
     torch.testing.assert_close(critic(permute_objects(s, (1, 2, 0)), permute_objects(g, (2, 0, 1)), a), out,
                                rtol=1e-4, atol=1e-5)
-    with pytest.raises(ValueError, match=r"policy.critic='mlp'.*\['bt', 'eit'\]"):
-        BTPolicy(critic="mlp")
+    with pytest.raises(ValueError, match=r"policy.critic='mlp2'.*\['bt', 'eit', 'mlp'\]"):
+        BTPolicy(critic="mlp2")
+
+
+@pytest.mark.parametrize("name", ["eit", "bt"])
+@pytest.mark.parametrize("form", ["flat", "per_object"])
+def test_critic_mlp_puts_the_flat_mlp_critic_beside_the_attention_actor(name, form):
+    """policy.critic=mlp (not in the paper): the MLP critic, critic_mlp_hidden wide, in the policy's critic form."""
+    f = get_policy(name, critic="mlp", critic_mlp_hidden=32, critic_form=form, **SMALL)
+    actor, critic = f.make_actor(LAYOUT).module, f.make_critic(LAYOUT).module
+    assert type(actor).__name__ == {"eit": "EITNet", "bt": "BTNet"}[name]
+    term = critic.term if form == "per_object" else critic
+    assert type(critic).__name__ == ("PerObjectCritic" if form == "per_object" else "MLPNet")
+    assert type(term).__name__ == "MLPNet" and term.net[0].out_features == 32
+    s, g, a = slots(4), slots(4, seed=1), torch.rand(4, 3) * 2 - 1
+    assert critic(s, g, a).shape == (4, 1)
+    with pytest.raises(ValueError, match=r"policy.critic='bt' is not allowed for policy=eit"):
+        get_policy("eit", critic="bt")
 
 
 @pytest.mark.parametrize("critic", [False, True])

@@ -109,6 +109,10 @@ def _check_train(values: dict) -> None:
         _per_object_entry(values, key)
     _heads_divide(values)
     _check_curriculum(values)
+    if str(values.get("policy._target_", "")).endswith("EITPolicy") and \
+            values.get("policy.critic", "eit") not in schema.EIT_CRITICS:
+        raise ConfigError(f"policy.critic={show(values['policy.critic'])}: policy=eit takes one of "
+                          f"{', '.join(schema.EIT_CRITICS)}")
     if values.get("rl.shuffle_tags") and values.get("encoder.identity") != "index":
         raise ConfigError("rl.shuffle_tags=true: needs encoder=state with encoder.identity=index "
                           f"(encoder.identity={show(values.get('encoder.identity'))})")

@@ -22,7 +22,8 @@ MOVING_ORDERS = ("random", "first")  # blockrl.envs.env.MOVING_ORDERS
 MATCHERS = ("auto", "bruteforce", "scipy")  # blockrl.policies.matching.MATCHERS
 ACTION_ENCODERS = ("linear", "mlp")  # blockrl.policies.bt.ACTION_ENCODERS
 SLOT_TOKENS = ("all", "agents")  # blockrl.policies.bt.SLOT_TOKENS
-BT_CRITICS = ("bt", "eit")  # blockrl.policies.factory.BT_CRITICS
+BT_CRITICS = ("bt", "eit", "mlp")  # blockrl.policies.factory.BT_CRITICS
+EIT_CRITICS = ("eit", "mlp")  # blockrl.policies.factory.EIT_CRITICS
 CRITIC_FORMS = ("flat", "per_object")  # blockrl.policies.per_object.CRITIC_FORMS
 PER_OBJECT_STATIC = ("keep", "zero")  # blockrl.policies.per_object.PER_OBJECT_STATIC
 SLOT_UPDATES = ("vanilla", "blockslot", "all_blockslot")  # blockrl.encoders.scene_model.SLOT_UPDATES
@@ -64,6 +65,7 @@ POLICY = {  # conf/policy/*.yaml
     "policy": Mapping(), "policy.action_dim": POS_INT, "policy.embed_dim": POS_INT, "policy.num_heads": POS_INT,
     "policy.mlp_hidden": POS_INT, "policy.head_layers": POS_INT, "policy.num_layers": POS_INT,
     "policy.self_layers": COUNT, "policy.action_encoder": Choice(*ACTION_ENCODERS), "policy.critic": Choice(*BT_CRITICS),
+    "policy.critic_mlp_hidden": POS_INT, "policy._target_": Str(),
     "policy.slot_tokens": Choice(*SLOT_TOKENS), "policy.matcher": Choice(*MATCHERS), "policy.deactivate_vmap": Bool(),
     "policy.actor_objects": Optional(POS_INT), "policy.critic_objects": Optional(POS_INT),
     "policy.critic_form": Choice(*CRITIC_FORMS), "policy.per_object_static": Choice(*PER_OBJECT_STATIC),

@@ -25,7 +25,7 @@ from blockrl.policies.per_object import CRITIC_FORMS, PerObjectCritic, check_per
 
 # fields that configure how the factory builds networks, not the networks' own arguments
 FACTORY_ONLY = ("action_dim", "deactivate_vmap", "actor_objects", "critic_objects", "critic_form",
-                "per_object_static")
+                "per_object_static", "critic", "critic_mlp_hidden")
 
 
 @dataclass
@@ -55,6 +55,8 @@ class PolicyFactory:
         return {k: v for k, v in asdict(self).items() if k not in FACTORY_ONLY}
 
     def build_net(self, layout: SlotLayout, critic: bool) -> nn.Module:
+        if critic and getattr(self, "critic", self.name) != self.name:
+            return self.other_critic(layout)
         build = lambda lay: self.net_cls(lay, action_dim=self.action_dim, critic=critic, **self.net_kwargs())
         per_object = critic and self.critic_form == "per_object"
         if per_object:
@@ -64,6 +66,21 @@ class PolicyFactory:
             net = build(layout)
         key = "critic_objects" if critic else "actor_objects"
         return net.see_objects(getattr(self, key), name=f"policy.{key}")
+
+    def other_critic(self, layout: SlotLayout) -> nn.Module:
+        """``policy.critic``'s network beside this policy's actor, with this policy's critic form and probes:
+        ``eit`` (EIT's critic at these sizes) or ``mlp`` (the flat MLP, ``critic_mlp_hidden`` wide)."""
+        shared = dict(action_dim=self.action_dim, critic_objects=self.critic_objects, critic_form=self.critic_form,
+                      per_object_static=self.per_object_static)
+        if self.critic == "mlp":
+            return MLPPolicy(mlp_hidden=self.critic_mlp_hidden, **shared).build_net(layout, critic=True)
+        sizes = {f.name: getattr(self, f.name) for f in fields(EITPolicy) if f.name not in shared and hasattr(self, f.name)}
+        return EITPolicy(**{**sizes, **shared, "critic": "eit"}).build_net(layout, critic=True)
+
+    def check_critic(self, allowed: tuple[str, ...]) -> None:
+        if self.critic not in allowed:
+            raise ValueError(f"policy.critic={self.critic!r} is not allowed for policy={self.name}; use one of "
+                             f"{list(allowed)}")
 
     def make_actor(self, layout: SlotLayout) -> TensorDictModule:
         return TensorDictModule(self.build_net(layout, critic=False), in_keys=[SLOTS_KEY, GOAL_SLOTS_KEY], out_keys=[ACTION_KEY])
@@ -84,12 +101,19 @@ class EITPolicy(PolicyFactory):
     num_heads: int = 8
     mlp_hidden: int = 256
     head_layers: int = 3
+    critic: str = "eit"  # eit: the paper's; mlp: the flat MLP critic beside the EIT actor (not in the paper)
+    critic_mlp_hidden: int = 256  # critic=mlp's width
 
     net_cls = EITNet
     name = "eit"
 
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.check_critic(EIT_CRITICS)
 
-BT_CRITICS = ("bt", "eit")
+
+EIT_CRITICS = ("eit", "mlp")
+BT_CRITICS = ("bt", "eit", "mlp")
 
 
 @dataclass
@@ -103,24 +127,16 @@ class BTPolicy(PolicyFactory):
     self_layers: int = 1
     matcher: str = "auto"
     action_encoder: str = "linear"
-    critic: str = "bt"  # bt: the paper's BT critic; eit: EIT's critic on the same slots (the actor stays BT)
+    critic: str = "bt"  # bt: the paper's BT critic; eit: EIT's critic on the same slots (the actor stays BT); mlp
+    critic_mlp_hidden: int = 256  # critic=mlp's width
     slot_tokens: str = "all"  # all: h_n + agent + current/goal object slots in the self-attention; agents: no object slots
 
     net_cls = BTNet
     name = "bt"
 
-    def net_kwargs(self) -> dict:
-        return {k: v for k, v in super().net_kwargs().items() if k != "critic"}
-
-    def build_net(self, layout: SlotLayout, critic: bool) -> nn.Module:
-        if critic and self.critic == "eit":  # EIT's critic at this policy's sizes (EITPolicy's fields, read from here)
-            return EITPolicy(**{f.name: getattr(self, f.name) for f in fields(EITPolicy)}).build_net(layout, critic=True)
-        return super().build_net(layout, critic)
-
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.critic not in BT_CRITICS:
-            raise ValueError(f"policy.critic={self.critic!r} is not allowed; use one of {list(BT_CRITICS)}")
+        self.check_critic(BT_CRITICS)
         if self.matcher not in MATCHERS:
             raise ValueError(f"policy.matcher={self.matcher!r} is not allowed; use one of {list(MATCHERS)}")
         if self.slot_tokens not in SLOT_TOKENS:

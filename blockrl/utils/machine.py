@@ -50,3 +50,26 @@ def _cpuinfo() -> str:
         return Path("/proc/cpuinfo").read_text()
     except OSError:
         return ""
+
+
+def matmul_peak(size: int = 2048) -> dict:
+    """GFLOP/s of a ``size x size`` float32 matmul on one thread (best of 3 CPU-timed calls, after a warm-up): the
+    arithmetic peak the benchmarks measure a step's distance from (``floor_ratio``), measured in the same run
+    because machines of one kind differ 2-5x."""
+    import time
+
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        a, b = torch.randn(size, size), torch.randn(size, size)
+        torch.mm(a, b)
+        best = float("inf")
+        for _ in range(3):
+            c = time.process_time()
+            torch.mm(a, b)
+            best = min(best, time.process_time() - c)
+    finally:
+        torch.set_num_threads(threads)
+    return {"size": size, "threads": 1, "gflops": 2 * size ** 3 / best / 1e9}

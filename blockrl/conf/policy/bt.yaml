@@ -9,6 +9,8 @@ head_layers: ${scale.policy.head_layers}
 self_layers: 1          # self-attention layers over [objects, agent now/goal, action] (App. A.1: 1)
 action_encoder: linear  # critic's action token: linear (App. A.1) | mlp (EIT's action MLP)
 critic: bt              # the critic network: bt (the paper) | eit (EIT's critic beside the BT actor; an ablation)
+                        # | mlp (the flat MLP critic; not in the paper)
+critic_mlp_hidden: ${scale.policy.flat_mlp_hidden}  # critic=mlp's width
 # self-attention tokens beside h_n: all (+ the current and matched goal object slots) | agents (the agent slots only).
 # App. A.1 feeds that stage "the slots extracted from current and goal observations"; `all` reads it as every
 # foreground slot. With `agents` the actor lost the current object's position and BT never learned 1-object push
