@@ -61,13 +61,12 @@ def train(run: RLRun, resume: bool = False, progress: bool = True, logger=None) 
     threads = int(run.cfg.get("threads") or torch.get_num_threads())
     torch.set_num_threads(threads)
     announce_rounding(run)
-    hooks, evaluation, checkpoints, stops = make_hooks(run)
+    bar = tqdm(total=run.task.frames, initial=run.state["frames"], desc="blockrl-train", unit="frame",
+               disable=not progress, dynamic_ncols=True)
+    hooks, evaluation, checkpoints, stops = make_hooks(run, bar)
     for hook in hooks:  # hooks that set the envs up (the curriculum's stage) do so before the first round
         getattr(hook, "begin", lambda run: None)(run)
     collector = make_collector(run)
-    bar = tqdm(total=run.task.frames, initial=run.state["frames"], desc="blockrl-train", unit="frame",
-               disable=not progress, dynamic_ncols=True)
-    evaluation.progress = bar
     t_start, status = time.time() - float(run.state["elapsed_s"]), "done"
     try:
         run.schedule.apply(run.explore, run.state["episodes"])

@@ -7,6 +7,7 @@ run ``max_stage_frames`` frames), both objects move. The scene, the slot layout 
 the episodes of an earlier stage stay valid 2-object transitions, and EIT, BT and the per-object critic take any
 number of moving objects. Why: the one-mover task beside a visible distractor learns at about the 1-object pace
 with the per-object critic, while the 2-object task from scratch waits for two objects to be pushed by chance.
+Measured on the 2-object MLP with that critic, it gave no gain (docs/rl-defaults.md), so it is off by default.
 Evaluation always runs the configured task (``env.moving_objects``, all objects by default).
 """
 from __future__ import annotations
